@@ -1,0 +1,33 @@
+# Two entry points for a fresh machine: `make demo` and `make test` (see README).
+PYTHON ?= python3.11
+VENV   ?= .venv
+BIN    := $(VENV)/bin
+
+.PHONY: demo test install install-dev lint bench clean
+
+$(BIN)/python:
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+
+install: $(BIN)/python
+	$(BIN)/pip install --quiet -e .
+
+install-dev: $(BIN)/python
+	$(BIN)/pip install --quiet -e ".[train,eval,dev]"
+
+# Main job on the bundled example scan (a synthetic directional-light denim scan made with `usdmat synth`).
+demo: install
+	$(BIN)/usdmat convert examples/scans/denim_directional.png -o out/demo
+	$(BIN)/usdmat check out/demo/denim_directional/denim_directional.usdz
+
+test: install-dev
+	$(BIN)/python -m pytest tests
+
+lint: install-dev
+	$(BIN)/ruff check usdmat tests bench
+
+bench: install-dev
+	for b in bench/*.py; do $(BIN)/python $$b || exit 1; done
+
+clean:
+	rm -rf out build *.egg-info .pytest_cache

@@ -1,0 +1,27 @@
+"""Shared test helpers: one tolerance table and one assert_close (STYLE habit 6)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+# Absolute / relative tolerances by what is compared. Say which row a test uses.
+TOL = {
+    "float32": dict(atol=1e-5, rtol=1e-5),
+    "float16": dict(atol=2e-3, rtol=2e-3),
+    "uint8": dict(atol=1.0 / 255 * 0.5 + 1e-6, rtol=0.0),  # half a code value
+    "uint16": dict(atol=1.0 / 65535 * 0.5 + 1e-7, rtol=0.0),
+    "onnx": dict(atol=1e-4, rtol=1e-4),  # torch vs onnxruntime
+    "integral": dict(atol=2e-3, rtol=2e-3),  # Monte Carlo / quadrature integrals
+}
+
+
+def assert_close(actual, expected, kind: str = "float32", msg: str = "") -> None:
+    """np.testing.assert_allclose with a named row of TOL."""
+    np.testing.assert_allclose(np.asarray(actual, dtype=np.float64), np.asarray(expected, dtype=np.float64),
+                               err_msg=msg, **TOL[kind])
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(1234)

@@ -1,0 +1,5 @@
+import sys
+
+from usdmat.cli import main
+
+sys.exit(main())

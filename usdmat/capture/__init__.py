@@ -1,0 +1,1 @@
+"""Capture: the Scan object, scanner profiles, USB discovery and SANE acquisition."""

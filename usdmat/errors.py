@@ -1,0 +1,57 @@
+"""Errors a user can act on.
+
+Every failure caused by input, models, output or hardware raises a subclass of :class:`UsdmatError`;
+the CLI turns these into a one-line message and a non-zero exit code instead of a traceback.
+"""
+
+from __future__ import annotations
+
+__all__ = ["UsdmatError", "InputError", "ModelError", "ExportError", "ScannerError", "ConfigError", "EXIT_CODES"]
+
+
+class UsdmatError(Exception):
+    """Base class of every error usdmat raises on purpose."""
+
+    exit_code = 1
+
+
+class InputError(UsdmatError, ValueError):
+    """A scan, map folder or argument is unreadable or outside what usdmat accepts."""
+
+    exit_code = 2
+
+
+class ModelError(UsdmatError):
+    """A model file is missing, corrupt or does not match the contract of ARCHITECTURE section 3."""
+
+    exit_code = 3
+
+
+class ExportError(UsdmatError):
+    """Writing or validating an asset failed (unwritable folder, failed package, validation errors)."""
+
+    exit_code = 4
+
+
+class ScannerError(UsdmatError):
+    """Scanner discovery or acquisition failed (no libusb, no permission, no device, SANE failure)."""
+
+    exit_code = 5
+
+
+class ConfigError(UsdmatError, ValueError):
+    """A configuration file or option combination is invalid."""
+
+    exit_code = 2
+
+
+# Documented in the README and `usdmat --help`.
+EXIT_CODES = {
+    0: "success",
+    1: "validation found errors, or a batch had failed items",
+    2: "bad input or arguments (InputError, ConfigError)",
+    3: "model missing or invalid (ModelError)",
+    4: "export or validation failure (ExportError)",
+    5: "scanner failure (ScannerError)",
+    130: "interrupted (Ctrl-C)",
+}
