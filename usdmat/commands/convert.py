@@ -1,0 +1,157 @@
+"""`usdmat convert`: one scan to a finished asset folder, with a progress bar and a one-screen summary.
+
+A thin shell over `usdmat.pipeline.convert`. Progress goes to stderr (so `--json` output on stdout stays clean);
+`--quiet` silences everything but errors. The exit code is 0 for a valid asset, 1 when validation found errors,
+and the code of the `UsdmatError` otherwise (see `usdmat --help`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+HELP = "convert one flatbed scan into a USD asset (delight, estimate the SVBSDF, export)"
+EXAMPLE = """\
+usdmat convert examples/scans/denim_directional.png -o out/
+usdmat convert scan.tif -o out/ --name denim --ppi 1200 --illumination directional --geometry cloth
+usdmat convert scan.tif -o out/ --json --quiet > report.json"""
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a number >= 1, got {value}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text}")
+    return value
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scan", metavar="SCAN", help="scan file: TIFF, PNG, JPEG or EXR")
+    parser.add_argument("-o", "--out", required=True, metavar="OUT", help="output folder; the asset goes to OUT/NAME/")
+    parser.add_argument("--name", help="asset name (default: from the scan's file name)")
+    parser.add_argument("--ppi", type=_positive_float, help="scan resolution, when the file records none or a wrong one")
+    parser.add_argument("--illumination", choices=("auto", "directional", "diffuse"), default="auto",
+                        help="auto (default): from the scan or its scanner profile, else directional; "
+                             "diffuse scans (dual-lamp) skip delighting")
+    parser.add_argument("--profile", choices=("arkit", "full"), default="arkit",
+                        help="arkit (default): the .usdz is Quick Look ready; full: no ARKit restrictions")
+    parser.add_argument("--shading", choices=("openpbr", "standard_surface"), default="openpbr",
+                        help="MaterialX shading model (default openpbr)")
+    parser.add_argument("--geometry", choices=("plane", "sphere", "cloth", "roll"), default="plane",
+                        help="preview shape carried by the .usdz (default plane; the .usda has all of them)")
+    parser.add_argument("--max-texture", type=_positive_int, metavar="N", help="largest texture edge in pixels")
+    parser.add_argument("--exr", action="store_true", help="also write the maps as one half-float OpenEXR")
+    parser.add_argument("--threads", type=_positive_int, metavar="N",
+                        help="inference threads (default: every CPU this process may use)")
+    parser.add_argument("--models", metavar="DIR", help="folder with delight.onnx and svbsdf.onnx "
+                        "(default: $USDMAT_MODELS, else the models shipped with usdmat)")
+    parser.add_argument("--no-coarse", action="store_true",
+                        help="skip delighting's multi-scale coarse pass (large-scale shading stays in the albedo)")
+    parser.add_argument("--json", action="store_true", help="print report.json's content on stdout")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
+
+
+class _Progress:
+    """Adapter from pipeline progress events to a rich progress display: one row per stage."""
+
+    def __init__(self, console):
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+        # one row per stage; inference stages count tiles, the others count 0/1
+        self.bar = Progress(TextColumn("{task.description:<18}"), BarColumn(), MofNCompleteColumn(),
+                            TimeElapsedColumn(), console=console)
+        self.tasks: dict[str, int] = {}
+
+    def __enter__(self):
+        self.bar.__enter__()
+        return self
+
+    def __exit__(self, *exc):
+        return self.bar.__exit__(*exc)
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        task = self.tasks.get(stage)
+        if task is None:
+            task = self.tasks[stage] = self.bar.add_task(stage, total=max(total, 1))
+        self.bar.update(task, completed=done, total=max(total, 1))
+
+
+def _seconds(value) -> str:
+    return f"{value:6.1f} s" if value >= 1 else f"{value * 1000:6.0f} ms"
+
+
+def _summary(console, report) -> None:
+    from rich.table import Table
+
+    data = report.to_json()
+    extra = data.get("extra", {})
+    scan = extra.get("scan", {})
+    table = Table(show_header=False, box=None, pad_edge=False)
+    table.add_column(style="bold")
+    table.add_column()
+    shape = scan.get("shape") or ["?", "?"]
+    table.add_row("asset", f"{report.name}  →  {report.asset_dir}")
+    if scan:
+        w_cm = shape[1] / scan["ppi"] * 2.54
+        h_cm = shape[0] / scan["ppi"] * 2.54
+        table.add_row("scan", f"{shape[1]}x{shape[0]} px at {scan['ppi']:.0f} PPI ({w_cm:.1f} x {h_cm:.1f} cm)")
+    ill = extra.get("illumination")
+    if ill:
+        table.add_row("illumination", f"{ill['illumination']} — {ill['reason']}")
+    coarse = extra.get("delight", {}).get("coarse")
+    if coarse:
+        table.add_row("coarse pass", ("1/%d, " % coarse["factor"] if coarse.get("used") else "off, ")
+                      + coarse.get("reason", ""))
+    for kind, record in (extra.get("models") or {}).items():
+        table.add_row(f"model {kind}", f"{record.get('version')} ({str(record.get('sha256', ''))[:12]})")
+    timings = extra.get("timings", {})
+    stage_times = [f"{k} {_seconds(timings[k]).strip()}" for k in ("read", "delight", "svbsdf", "export")
+                   if k in timings]
+    table.add_row("time", "  ".join(stage_times) + (f"  | total {_seconds(timings['total']).strip()}"
+                                                    if "total" in timings else ""))
+    files = data.get("files", {})
+    table.add_row("files", ", ".join(sorted(files)) if files else "(none)")
+    errors = [f for f in report.validation if f.get("severity") == "error"]
+    warnings = [f for f in report.validation if f.get("severity") == "warning"]
+    verdict = "[green]valid[/green]" if report.ok else "[red]INVALID[/red]"
+    table.add_row("validation", f"{verdict}: {len(errors)} error(s), {len(warnings)} warning(s)")
+    for finding in (errors + warnings)[:5]:
+        table.add_row("", f"{finding.get('severity')}: {finding.get('rule')}: {finding.get('message')}")
+    console.print(table)
+
+
+def run(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    from usdmat.pipeline import convert
+
+    err_console = Console(stderr=True)
+    options = dict(name=args.name, ppi=args.ppi, illumination=args.illumination, profile=args.profile,
+                   shading=args.shading, geometry=args.geometry, max_texture=args.max_texture, exr=args.exr,
+                   threads=args.threads, models_dir=args.models, coarse=not args.no_coarse)
+    if args.quiet:
+        report = convert(args.scan, args.out, **options)
+    else:
+        with _Progress(err_console) as progress:
+            report = convert(args.scan, args.out, progress=progress, **options)
+    if args.json:
+        sys.stdout.write(json.dumps(report.to_json(), indent=2) + "\n")
+    elif not args.quiet:
+        _summary(Console(), report)
+    if not report.ok:
+        print(f"usdmat convert: the asset in {report.asset_dir} failed validation (see report.json)", file=sys.stderr)
+        return 1
+    return 0

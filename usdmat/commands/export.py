@@ -1,0 +1,102 @@
+"""`usdmat export`: a folder of maps (from usdmat, a texture library or a hand edit) to a finished asset folder.
+
+A thin shell over `usdmat.export.maps_dir.read_maps_dir` and `usdmat.export_asset`. The exit code is 0 for a valid
+asset, 1 when validation found errors, and the code of the `UsdmatError` otherwise (see `usdmat --help`).
+`--json` prints report.json's content on stdout; the one-line summary goes to stderr so stdout stays clean.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+HELP = "export a folder of material maps (<name>_basecolor.png, _normal, ...) as a USD asset"
+EXAMPLE = """\
+usdmat export examples/maps -o out/
+usdmat export maps/ -o out/ --name denim --ppi 600 --geometry cloth --shading standard_surface
+usdmat export maps/ -o out/ --max-texture 2048 --16bit --exr --json > report.json"""
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a number >= 1, got {value}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text}")
+    return value
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("maps", metavar="MAPS_DIR",
+                        help="folder with <name>_basecolor (or _albedo) and optionally _normal, _roughness, "
+                             "_specular, _transmittance, _opacity images")
+    parser.add_argument("-o", "--out", required=True, metavar="OUT", help="output folder; the asset goes to OUT/NAME/")
+    parser.add_argument("--name", help="asset name (default: the maps' common file prefix, else the folder name)")
+    parser.add_argument("--ppi", type=_positive_float,
+                        help="resolution of the maps, when the files record none or a wrong one")
+    parser.add_argument("--profile", choices=("arkit", "full"), default="arkit",
+                        help="arkit (default): the .usdz has UsdPreviewSurface only (Quick Look); "
+                             "full: it keeps the MaterialX network too")
+    parser.add_argument("--shading", choices=("openpbr", "standard_surface"), default="openpbr",
+                        help="MaterialX shading model (default openpbr)")
+    parser.add_argument("--geometry", choices=("plane", "sphere", "cloth", "roll"), default="plane",
+                        help="preview shape of the .usdz and the selected variant of the .usda (default plane)")
+    parser.add_argument("--max-texture", type=_positive_int, metavar="N",
+                        help="largest texture edge in pixels (larger maps are downsampled, physical size kept)")
+    parser.add_argument("--exr", action="store_true", help="also write every map into one half-float OpenEXR")
+    parser.add_argument("--16bit", dest="bits16", action="store_true",
+                        help="16-bit normal, roughness, specular and transmittance PNGs (base colour stays 8-bit)")
+    parser.add_argument("--json", action="store_true", help="print report.json's content on stdout")
+
+
+def _default_name(svbsdf, folder: str) -> str:
+    import re
+    from pathlib import Path
+
+    candidate = str(svbsdf.metadata.get("name") or "").strip("_-. ") or Path(folder).resolve().name
+    cleaned = re.sub(r"[^A-Za-z0-9_.-]+", "_", candidate).lstrip(".-") or "material"
+    return cleaned[:128]
+
+
+def run(args: argparse.Namespace) -> int:
+    from usdmat.export import export_asset
+    from usdmat.export.maps_dir import read_maps_dir
+
+    svbsdf = read_maps_dir(args.maps, ppi=args.ppi)
+    name = args.name or _default_name(svbsdf, args.maps)
+    report = export_asset(
+        svbsdf,
+        args.out,
+        name,
+        shading=args.shading,
+        profile=args.profile,
+        geometry=args.geometry,
+        max_texture=args.max_texture,
+        exr=args.exr,
+        bits=16 if args.bits16 else 8,
+        provenance={"source": str(args.maps)},
+        report_extra={"command": "export"},
+    )
+    if args.json:
+        json.dump(report.to_json(), sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    errors = [f for f in report.validation if f.get("severity") == "error"]
+    warnings = [f for f in report.validation if f.get("severity") == "warning"]
+    h, w = svbsdf.shape
+    print(f"usdmat export: {report.name} ({w}x{h} px at {svbsdf.ppi:.0f} PPI) -> {report.asset_dir}"
+          f"  [{len(errors)} error(s), {len(warnings)} warning(s)]", file=sys.stderr)
+    for finding in errors:
+        print(f"  error {finding['rule']}: {finding['message']} ({finding.get('path') or ''})", file=sys.stderr)
+    return 0 if report.ok else 1

@@ -1,0 +1,273 @@
+"""Maps to asset: `export_asset` writes `OUT/<name>/` (ARCHITECTURE section 4) through pluggable exporters.
+
+Exporters are looked up by name in the entry-point group `usdmat.exporters` (built-ins: textures, usd, mtlx, usdz),
+so a studio can add its own without forking: a class with a `name` attribute and
+`write(svbsdf, asset_dir, name, options) -> dict[role, relative path]`. When usdmat runs from a source tree without
+installed metadata, the built-ins are found directly.
+
+The whole asset is written into a temporary sibling folder and renamed into place only when every exporter
+succeeded, so a failure never leaves a partial asset, and an existing asset is replaced in one rename.
+Heavy libraries (pxr, MaterialX, OpenImageIO, trimesh) load inside the exporters, not on `import usdmat.export`.
+"""
+
+from __future__ import annotations
+
+import importlib
+import re
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from usdmat.errors import ConfigError, ExportError, InputError, UsdmatError
+
+__all__ = ["export_asset", "ExportOptions", "get_exporter", "available_exporters", "ENTRY_POINT_GROUP",
+           "BUILTIN_EXPORTERS", "DEFAULT_FORMATS"]
+
+ENTRY_POINT_GROUP = "usdmat.exporters"
+#: name -> "module:Class"; mirrors pyproject.toml's entry points, used when the package metadata is absent.
+BUILTIN_EXPORTERS = {
+    "textures": "usdmat.export.textures:TexturesExporter",
+    "usd": "usdmat.export.usd:UsdExporter",
+    "mtlx": "usdmat.export.mtlx:MtlxExporter",
+    "usdz": "usdmat.export.usdz:UsdzExporter",
+}
+DEFAULT_FORMATS = ("textures", "usd", "mtlx", "usdz")
+_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,127}$")
+
+
+@dataclass(frozen=True)
+class ExportOptions:
+    """What every exporter may read (plain values, so third-party exporters need no usdmat types).
+
+    Parameters
+    ----------
+    shading : {"openpbr", "standard_surface"}
+    profile : {"arkit", "full"}
+        usdz content: UsdPreviewSurface only, or also the MaterialX network.
+    geometry : {"plane", "sphere", "cloth", "roll"}
+        Selected `preview` variant of the .usda and the one shape of the .usdz.
+    exr : bool
+        Also write `textures/<name>_maps.exr`.
+    bits : {8, 16}
+        Bit depth of the normal, roughness, specular and transmittance PNGs.
+    provenance : dict
+        ppi (of the capture), texel_size (as written), device, illumination, source, models, tool_version.
+    """
+
+    shading: str = "openpbr"
+    profile: str = "arkit"
+    geometry: str = "plane"
+    exr: bool = False
+    bits: int = 8
+    provenance: dict = field(default_factory=dict)
+
+
+def _load(target: str, name: str):
+    module_name, _, attr = target.partition(":")
+    try:
+        obj = getattr(importlib.import_module(module_name), attr)
+    except (ImportError, AttributeError) as exc:
+        raise ConfigError(f"exporter {name!r} ({target}) cannot be loaded: {exc}") from exc
+    return obj() if isinstance(obj, type) else obj
+
+
+def _entry_points() -> dict:
+    from importlib.metadata import entry_points
+
+    return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def available_exporters() -> list[str]:
+    """Names of every exporter that can be looked up: the built-ins and any installed plug-ins."""
+    return sorted(set(BUILTIN_EXPORTERS) | set(_entry_points()))
+
+
+def get_exporter(name: str):
+    """The exporter instance registered under `name` (entry point first, then the built-in of that name).
+
+    Raises
+    ------
+    ConfigError
+        No exporter of that name (the message lists the known ones), or it fails to load.
+    """
+    points = _entry_points()
+    if name in points:
+        try:
+            obj = points[name].load()
+        except Exception as exc:  # a broken third-party plug-in: say which one
+            raise ConfigError(f"exporter plug-in {name!r} ({points[name].value}) failed to load: {exc}") from exc
+        exporter = obj() if isinstance(obj, type) else obj
+    elif name in BUILTIN_EXPORTERS:
+        exporter = _load(BUILTIN_EXPORTERS[name], name)
+    else:
+        raise ConfigError(f"unknown exporter {name!r}; available: {', '.join(available_exporters())}")
+    if not callable(getattr(exporter, "write", None)):
+        raise ConfigError(f"exporter {name!r} has no write(svbsdf, asset_dir, name, options) method")
+    return exporter
+
+
+def _check_options(name, formats, shading, profile, geometry, bits) -> None:
+    from usdmat.export.geometry import SHAPES
+    from usdmat.export.mtlx import SHADINGS
+    from usdmat.export.usdz import PROFILES
+
+    if not isinstance(name, str) or not _NAME.match(name) or name in (".", ".."):
+        raise InputError(f"asset name {name!r}: use 1-128 letters, digits, '_', '-' or '.', not starting with "
+                         "'.' or '-' (it names a folder, files and the USD prim)")
+    for value, allowed, what in ((shading, SHADINGS, "shading"), (profile, PROFILES, "profile"),
+                                 (geometry, SHAPES, "geometry")):
+        if value not in allowed:
+            raise InputError(f"unknown {what} {value!r}; choose one of {', '.join(allowed)}")
+    if bits not in (8, 16):
+        raise InputError(f"texture bit depth must be 8 or 16, got {bits}")
+    if not formats:
+        raise InputError("no export formats given")
+    needs_textures = {"usd", "mtlx", "usdz"} & set(formats)
+    if needs_textures and "textures" not in formats:
+        raise InputError(f"formats {', '.join(sorted(needs_textures))} reference the texture files: "
+                         "add 'textures' to the formats")
+
+
+def _ordered(formats) -> list[str]:
+    # textures first (the others point at them, and usdz packages them), then the built-in order, then plug-ins.
+    rank = {n: i for i, n in enumerate(DEFAULT_FORMATS)}
+    unique = list(dict.fromkeys(formats))
+    return sorted(unique, key=lambda n: (rank.get(n, len(rank)), unique.index(n)))
+
+
+def _validate(asset_dir: Path, files: dict, timings: dict, profile: str) -> tuple[list, dict]:
+    """Run usdmat.export.validate.check on the written USD and MaterialX files, when that module is installed.
+
+    Returns the findings as dicts (paths inside the temporary folder made relative to the asset folder, duplicates
+    dropped: checking the .usda also checks the sibling .mtlx) and notes for the report.
+    """
+    try:
+        from usdmat.export import validate
+    except ImportError:
+        return [], {"validation": "skipped: usdmat.export.validate is not available"}
+    start = time.perf_counter()
+    prefixes = sorted({str(asset_dir), str(asset_dir.resolve())}, key=len, reverse=True)
+    findings: dict[tuple, dict] = {}
+    for role in ("usda", "usdz", "mtlx"):
+        if role not in files:
+            continue
+        kwargs = {"profile": "full"} if role == "usdz" and profile == "full" else {}
+        for finding in validate.check(asset_dir / files[role], **kwargs):
+            record = {k: getattr(finding, k) for k in ("rule", "severity", "message", "path")}
+            for key in ("message", "path"):
+                text = record[key]
+                for prefix in prefixes:
+                    if text:
+                        text = text.replace(prefix + "/", "").replace(prefix, ".")
+                record[key] = text
+            findings.setdefault(tuple(record.values()), record)
+    timings["validate"] = time.perf_counter() - start
+    return list(findings.values()), {}
+
+
+def export_asset(svbsdf, out_dir, name: str, *, formats=DEFAULT_FORMATS, shading: str = "openpbr",
+                 profile: str = "arkit", geometry: str = "plane", max_texture: int | None = None,
+                 exr: bool = False, bits: int = 8, provenance: dict | None = None,
+                 report_extra: dict | None = None, validate: bool = True):
+    """Write the asset `out_dir/name/` from an Svbsdf, atomically.
+
+    Parameters
+    ----------
+    svbsdf : usdmat.Svbsdf
+    out_dir : path-like
+        Parent folder; created if missing. An existing `out_dir/name/` is replaced.
+    name : str
+        Asset name: folder, file stem and (made a valid identifier) the USD default prim.
+    formats : sequence of str
+        Exporter names, looked up in the `usdmat.exporters` entry points.
+    shading : {"openpbr", "standard_surface"}
+    profile : {"arkit", "full"}
+    geometry : {"plane", "sphere", "cloth", "roll"}
+    max_texture : int, optional
+        Longest texture side in pixels; larger maps are downsampled (physical size kept).
+    exr : bool
+        Also write every map into `textures/<name>_maps.exr` (half float).
+    bits : {8, 16}
+    provenance : dict, optional
+        Capture facts for `UsdmatCaptureAPI`: ppi, device, illumination, source, models. Missing keys come from
+        `svbsdf.metadata`, the PPI from the Svbsdf itself.
+    report_extra : dict, optional
+        Stored under `extra` in the report.
+    validate : bool
+        Run `usdmat.export.validate.check` on the USD and MaterialX files (skipped if that module is absent).
+
+    Returns
+    -------
+    AssetReport
+        Also written as `report.json` in the asset folder.
+
+    Raises
+    ------
+    InputError
+        Bad name or option. ExportError: the folder cannot be written or an exporter failed (nothing is left).
+    """
+    from usdmat import __version__, imageio
+    from usdmat.export.report import REPORT_FILE, AssetReport
+    from usdmat.export.textures import limit_resolution
+
+    formats = list(formats)
+    _check_options(name, formats, shading, profile, geometry, bits)
+    started = time.perf_counter()
+    exporters = [(n, get_exporter(n)) for n in _ordered(formats)]
+    meta = dict(getattr(svbsdf, "metadata", {}) or {})
+    prov = {k: meta.get(k) for k in ("device", "illumination", "source", "models")}
+    prov.update({k: v for k, v in (provenance or {}).items() if v is not None})
+    prov.setdefault("ppi", svbsdf.ppi)
+    prov["ppi"] = prov["ppi"] or svbsdf.ppi
+    if isinstance(prov.get("device"), dict):  # a scanner profile entry: keep it readable in one string
+        device = prov["device"]
+        prov["device"] = " ".join(str(device[k]) for k in ("vendor", "model", "id") if device.get(k)) or str(device)
+
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    maps = limit_resolution(svbsdf, max_texture)
+    if maps is not svbsdf:
+        timings["resample"] = time.perf_counter() - t0
+    prov["texel_size"] = maps.texel_size
+    prov["tool_version"] = __version__
+    options = ExportOptions(shading=shading, profile=profile, geometry=geometry, exr=bool(exr), bits=int(bits),
+                            provenance=prov)
+
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ExportError(f"{out}: cannot create the output folder: {exc.strerror or exc}") from exc
+    final = out / name
+    files: dict[str, str] = {}
+    with imageio.atomic_dir(final) as tmp:
+        for exporter_name, exporter in exporters:
+            t0 = time.perf_counter()
+            try:
+                written = exporter.write(maps, tmp, name, options)
+            except UsdmatError:
+                raise
+            except OSError as exc:
+                raise ExportError(f"exporter {exporter_name!r} could not write {exc.filename or tmp}: "
+                                  f"{exc.strerror or exc}") from exc
+            timings[exporter_name] = time.perf_counter() - t0
+            files.update(written or {})
+        validation, notes = (_validate(tmp, files, timings, profile) if validate
+                             else ([], {"validation": "not requested"}))
+        files["report"] = REPORT_FILE
+        timings["total"] = time.perf_counter() - started
+        h, w = maps.shape
+        extra = {
+            "options": {"formats": [n for n, _ in exporters], "shading": shading, "profile": profile,
+                        "geometry": geometry, "max_texture": max_texture, "exr": bool(exr), "bits": int(bits)},
+            "material": {"width": w, "height": h, "ppi": maps.ppi, "texel_size": maps.texel_size,
+                         "physical_size": list(maps.physical_size),
+                         "source_shape": list(svbsdf.shape)},
+            "provenance": {k: v for k, v in prov.items() if k != "models"},
+            **notes,
+            **dict(report_extra or {}),
+        }
+        report = AssetReport(name=name, asset_dir=str(final.resolve()), files=files, timings=timings,
+                             validation=validation, models=dict(prov.get("models") or {}), extra=extra)
+        (tmp / REPORT_FILE).write_text(report.dumps(), encoding="utf-8")
+    return report

@@ -1,0 +1,257 @@
+"""ARKit and USDZ package rules that usd-core 26.11 no longer ships.
+
+`UsdUtils.ComplianceChecker` (pxr/usd/usdUtils/complianceChecker.py, removed after usd-core 26.5) held the ARKit rule
+set; `pxr.UsdValidation` ported only its structural rules. This module ports the ARKit ones that matter for the consumer
+package usdmat writes (ARCHITECTURE section 4), plus a stdlib reading of the zip layout for packages that usd-core
+cannot even open (a compressed root layer makes `Usd.Stage.Open` fail, so no validator runs on it).
+
+Each rule returns a list of :class:`~usdmat.export.validate.Finding`; nothing here prints or raises for a bad asset.
+"""
+
+from __future__ import annotations
+
+import struct
+import zipfile
+from pathlib import Path, PurePosixPath
+
+from usdmat.export.validate import Finding
+
+__all__ = [
+    "ARKIT_LAYER_EXTENSIONS",
+    "ARKIT_PACKAGE_EXTENSIONS",
+    "ARKIT_PRIM_TYPES",
+    "ARKIT_SHADER_IDS",
+    "ARKIT_TEXTURE_EXTENSIONS",
+    "arkit_package_rules",
+    "arkit_stage_rules",
+    "package_layout_rules",
+]
+
+# ComplianceChecker.ARKitLayerChecker._allowedLayerFormatIds.
+ARKIT_LAYER_EXTENSIONS = ("usd", "usda", "usdc", "usdz")
+# The usdz spec also allows exr, but the ARKit profile of ARCHITECTURE section 4 writes PNG/JPEG only, which is
+# also all that TextureChecker allowed for consumer-level checks.
+ARKIT_TEXTURE_EXTENSIONS = ("png", "jpg", "jpeg")
+# Audio is allowed in a usdz (usdUtilsValidators:FileExtensionValidator); usdmat writes none, but rejecting it
+# would fail a package that is valid for ARKit.
+ARKIT_PACKAGE_EXTENSIONS = ARKIT_LAYER_EXTENSIONS + ARKIT_TEXTURE_EXTENSIONS + ("m4a", "mp3", "wav")
+# ComplianceChecker.ARKitPrimTypeChecker._allowedPrimTypeNames: core types other than PointInstancer, curves, NURBS
+# and UsdLux. NodeGraph is absent on purpose: ARKit reads bare UsdPreviewSurface networks only.
+ARKIT_PRIM_TYPES = frozenset((
+    "", "Scope", "Xform", "Camera", "Shader", "Material", "Mesh", "Sphere", "Cube", "Cylinder", "Cone", "Capsule",
+    "GeomSubset", "Points", "SkelRoot", "Skeleton", "SkelAnimation", "BlendShape", "SpatialAudio",
+))
+# ComplianceChecker.ARKitShaderChecker: these ids, plus any id starting with "UsdPrimvarReader".
+ARKIT_SHADER_IDS = frozenset(("UsdPreviewSurface", "UsdUVTexture", "UsdTransform2d"))
+_PRIMVAR_READER_PREFIX = "UsdPrimvarReader"
+
+# Zip local file header: signature, version, flags, method, time, date, crc, sizes, name length, extra length.
+_LOCAL_HEADER = struct.Struct("<4sHHHHHLLLHH")
+_ALIGNMENT = 64
+
+
+def _extension(name: str) -> str:
+    return PurePosixPath(name).suffix.lower().lstrip(".")
+
+
+def _data_offset(handle, info: zipfile.ZipInfo) -> int:
+    """Offset of an entry's data: the local header's extra field may differ from the central directory's."""
+    handle.seek(info.header_offset)
+    fields = _LOCAL_HEADER.unpack(handle.read(_LOCAL_HEADER.size))
+    return info.header_offset + _LOCAL_HEADER.size + fields[9] + fields[10]
+
+
+def _entries(path: Path) -> list[tuple[zipfile.ZipInfo, int]]:
+    with zipfile.ZipFile(path) as archive, open(path, "rb") as handle:
+        return [(info, _data_offset(handle, info)) for info in archive.infolist()]
+
+
+def package_layout_rules(path: Path) -> list[Finding]:
+    """Compression, encryption and 64-byte alignment of every entry, read with the standard library.
+
+    The same rules as ComplianceChecker.CompressionChecker / ByteAlignmentChecker (now
+    usdUtilsValidators:UsdzPackageValidator). The caller runs these only when usd-core could not open the
+    package, so that the user learns why instead of a bare "cannot open".
+
+    Parameters
+    ----------
+    path : Path
+        A `.usdz` file that is a readable zip archive.
+    """
+    findings = []
+    for info, offset in _entries(path):
+        site = f"{path}[{info.filename}]"
+        if info.compress_type != zipfile.ZIP_STORED:
+            findings.append(Finding(
+                "usdz:CompressionDetected", "error",
+                f"entry '{info.filename}' is compressed (method {info.compress_type}, {info.compress_size} of "
+                f"{info.file_size} bytes); usdz entries must be stored uncompressed", site))
+        if info.flag_bits & 0x1:
+            findings.append(Finding("usdz:EncryptionDetected", "error",
+                                    f"entry '{info.filename}' is encrypted; usdz entries must not be", site))
+        if offset % _ALIGNMENT:
+            findings.append(Finding(
+                "usdz:ByteMisalignment", "error",
+                f"entry '{info.filename}' starts at byte {offset}, not a multiple of {_ALIGNMENT}", site))
+    return findings
+
+
+def arkit_package_rules(path: Path) -> list[Finding]:
+    """ARKit rules on the package file itself (no stage needed).
+
+    - `arkit:RootLayerFirst` (ComplianceChecker.ARKitRootLayerChecker): the first entry is the root layer and must
+      be a `.usdc`.
+    - `arkit:FileType` (ARKitFileExtensionChecker, narrowed to PNG/JPEG textures): only layers, PNG/JPEG images
+      and audio may be packaged.
+
+    Parameters
+    ----------
+    path : Path
+        A `.usdz` file that is a readable zip archive.
+    """
+    entries = _entries(path)
+    if not entries:
+        return [Finding("arkit:RootLayerFirst", "error", "the package is empty; it must start with a .usdc layer",
+                        str(path))]
+    findings = []
+    first = entries[0][0].filename
+    if _extension(first) != "usdc":
+        findings.append(Finding(
+            "arkit:RootLayerFirst", "error",
+            f"the first entry '{first}' is not a .usdc layer; ARKit opens the first file as the root layer and "
+            "expects binary crate", f"{path}[{first}]"))
+    for info, _ in entries:
+        ext = _extension(info.filename)
+        if ext not in ARKIT_PACKAGE_EXTENSIONS:
+            findings.append(Finding(
+                "arkit:FileType", "error",
+                f"entry '{info.filename}' has type '{ext or '(none)'}'; the ARKit profile allows "
+                f"{', '.join(ARKIT_PACKAGE_EXTENSIONS)}", f"{path}[{info.filename}]"))
+    return findings
+
+
+def _asset_values(shader):
+    """(input attribute path, authored path, resolved path) for every asset-valued input of a shader."""
+    from pxr import Sdf, Usd
+
+    for shader_input in shader.GetInputs():
+        type_name = shader_input.GetTypeName()
+        if type_name == Sdf.ValueTypeNames.Asset:
+            values = [shader_input.Get(Usd.TimeCode.EarliestTime())]
+        elif type_name == Sdf.ValueTypeNames.AssetArray:
+            values = list(shader_input.Get(Usd.TimeCode.EarliestTime()) or [])
+        else:
+            continue
+        for value in values:
+            # An input may be unauthored or connected: nothing to check then.
+            if value is not None and value.path:
+                yield str(shader_input.GetAttr().GetPath()), value.path, value.resolvedPath
+
+
+def _shader_rules(prim, package: str | None) -> list[Finding]:
+    from pxr import Ar, UsdShade
+
+    shader = UsdShade.Shader(prim)
+    path = str(prim.GetPath())
+    findings = []
+    source = shader.GetImplementationSource()
+    if source != UsdShade.Tokens.id:
+        findings.append(Finding("arkit:ShaderId", "error",
+                                f"shader has implementationSource '{source}'; ARKit reads 'id' shaders only", path))
+    shader_id = shader.GetShaderId() or ""
+    if not (shader_id in ARKIT_SHADER_IDS or shader_id.startswith(_PRIMVAR_READER_PREFIX)):
+        findings.append(Finding(
+            "arkit:ShaderId", "error",
+            f"shader id '{shader_id}' is not one ARKit reads (UsdPreviewSurface, UsdUVTexture, UsdTransform2d, "
+            "UsdPrimvarReader_*); MaterialX networks belong in the .usda, not the consumer package", path))
+    for attr_path, authored, resolved in _asset_values(shader):
+        # TextureChecker with consumerLevelChecks: only the formats every ARKit client decodes.
+        if _extension(authored) not in ARKIT_TEXTURE_EXTENSIONS:
+            findings.append(Finding(
+                "arkit:TextureFormat", "error",
+                f"texture @{authored}@ is not PNG or JPEG, the only texture formats of the ARKit profile", attr_path))
+        if package is None:
+            continue
+        # ARKitPackageEncapsulationChecker, made an error here: a consumer package must carry its textures.
+        if not resolved:
+            findings.append(Finding("arkit:TextureInPackage", "error",
+                                    f"texture @{authored}@ does not exist inside the package", attr_path))
+        elif not (Ar.IsPackageRelativePath(resolved) and Ar.SplitPackageRelativePathOuter(resolved)[0] == package):
+            findings.append(Finding(
+                "arkit:TextureInPackage", "error",
+                f"texture @{authored}@ resolves to '{resolved}', outside the package", attr_path))
+    return findings
+
+
+def _binding_rules(prim) -> list[Finding]:
+    """ComplianceChecker.ARKitMaterialBindingChecker: every material binding targets an existing material."""
+    from pxr import UsdShade
+
+    findings = []
+    for rel in prim.GetRelationships():
+        if not rel.GetName().startswith(UsdShade.Tokens.materialBinding):
+            continue
+        targets = rel.GetTargets()
+        if len(targets) == 1:
+            binding = UsdShade.MaterialBindingAPI.DirectBinding(rel)
+            if not binding.GetMaterial():
+                findings.append(Finding("arkit:MaterialBinding", "error",
+                                        f"binding targets <{binding.GetMaterialPath()}>, which is not a Material",
+                                        str(rel.GetPath())))
+        elif len(targets) == 2:
+            binding = UsdShade.MaterialBindingAPI.CollectionBinding(rel)
+            if not binding.GetMaterial():
+                findings.append(Finding("arkit:MaterialBinding", "error",
+                                        f"binding targets <{binding.GetMaterialPath()}>, which is not a Material",
+                                        str(rel.GetPath())))
+            if not binding.GetCollection():
+                findings.append(Finding("arkit:MaterialBinding", "error",
+                                        f"binding targets collection <{binding.GetCollectionPath()}>, which does "
+                                        "not exist", str(rel.GetPath())))
+    return findings
+
+
+def arkit_stage_rules(stage) -> list[Finding]:
+    """ARKit rules on a composed stage (current variant selections).
+
+    - `arkit:UpAxis` (StageMetadataChecker with consumerLevelChecks): upAxis must be Y.
+    - `arkit:SingleLayer` (ARKitRootLayerChecker): the stage composes exactly one layer from disk.
+    - `arkit:PrimType` (ARKitPrimTypeChecker), `arkit:ShaderId` (ARKitShaderChecker),
+      `arkit:TextureFormat` (TextureChecker, consumer level), `arkit:TextureInPackage`
+      (ARKitPackageEncapsulationChecker, for textures), `arkit:MaterialBinding` (ARKitMaterialBindingChecker).
+
+    upAxis/metersPerUnit presence, defaultPrim, normal-map encoding and the `varname` type are left to
+    `pxr.UsdValidation` (StageMetadataChecker, NormalMapTextureValidator, ShaderSdrCompliance), which cover them.
+
+    Parameters
+    ----------
+    stage : pxr.Usd.Stage
+        The opened stage.
+    """
+    from pxr import Ar, Usd, UsdGeom, UsdShade
+
+    findings = []
+    root = stage.GetRootLayer()
+    if stage.HasAuthoredMetadata(UsdGeom.Tokens.upAxis) and UsdGeom.GetStageUpAxis(stage) != UsdGeom.Tokens.y:
+        findings.append(Finding("arkit:UpAxis", "error",
+                                f"upAxis is '{UsdGeom.GetStageUpAxis(stage)}'; ARKit content must be Y-up",
+                                root.identifier))
+    on_disk = [layer.identifier for layer in stage.GetUsedLayers() if layer.realPath]
+    if len(on_disk) > 1:
+        findings.append(Finding("arkit:SingleLayer", "error",
+                                f"the stage composes {len(on_disk)} layers ({', '.join(sorted(on_disk))}); ARKit "
+                                "expects a single usdc layer", root.identifier))
+    package = None
+    if root.GetFileFormat().IsPackage():
+        package = root.realPath
+        if Ar.IsPackageRelativePath(package):
+            package = Ar.SplitPackageRelativePathOuter(package)[0]
+    for prim in stage.Traverse(Usd.TraverseInstanceProxies()):
+        type_name = str(prim.GetTypeName())
+        if type_name not in ARKIT_PRIM_TYPES:
+            findings.append(Finding("arkit:PrimType", "error",
+                                    f"prim type '{type_name}' is not supported by ARKit", str(prim.GetPath())))
+        if prim.IsA(UsdShade.Shader):
+            findings.extend(_shader_rules(prim, package))
+        findings.extend(_binding_rules(prim))
+    return findings

@@ -1,0 +1,163 @@
+"""Texture maps of an asset: the PNG set of ARCHITECTURE section 4, an optional half-float EXR, and resolution capping.
+
+Encodings (what a renderer must undo, and what the USD and MaterialX networks do undo):
+
+- basecolor: RGBA 8-bit; RGB = sRGB-encoded albedo, A = opacity O as 0 or 255 (three.js and Quick Look read opacity
+  only from here).
+- normal: RGB = n * 0.5 + 0.5, raw, OpenGL convention (+Y up); 8-bit, or 16-bit when `bits=16`.
+- roughness, specular, transmittance: one raw channel; 8-bit, or 16-bit when `bits=16` (banding in smooth ramps).
+- opacity: one raw channel, 0 or 1, always 8-bit.
+- `<name>_maps.exr` (when asked): every map as half float, albedo linear, for compositing and re-baking.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from usdmat.color import linear_to_srgb
+from usdmat.errors import ExportError, InputError
+from usdmat.material import Svbsdf
+
+__all__ = ["TexturesExporter", "TEXTURE_DIR", "MAP_ROLES", "texture_files", "encode_maps", "limit_resolution"]
+
+TEXTURE_DIR = "textures"
+#: Roles of the PNG maps, in the order they are written.
+MAP_ROLES = ("basecolor", "normal", "roughness", "specular", "transmittance", "opacity")
+
+
+def texture_files(name: str, *, exr: bool = False) -> dict[str, str]:
+    """Role -> path relative to the asset folder, POSIX separators (the USD and MaterialX networks point here)."""
+    files = {role: f"{TEXTURE_DIR}/{name}_{role}.png" for role in MAP_ROLES}
+    if exr:
+        files["maps_exr"] = f"{TEXTURE_DIR}/{name}_maps.exr"
+    return files
+
+
+def encode_maps(svbsdf: Svbsdf) -> dict[str, np.ndarray]:
+    """The pixel values each PNG stores, as float32 in [0, 1] before quantisation.
+
+    Returns
+    -------
+    dict with basecolor (H, W, 4), normal (H, W, 3), roughness / specular / transmittance / opacity (H, W).
+    """
+    opacity = svbsdf.opacity.astype(np.float32)
+    basecolor = np.concatenate([linear_to_srgb(svbsdf.albedo), opacity[..., None]], axis=-1)
+    return {
+        "basecolor": np.clip(basecolor, 0.0, 1.0),
+        "normal": np.clip(svbsdf.normal * 0.5 + 0.5, 0.0, 1.0).astype(np.float32),
+        "roughness": svbsdf.roughness.astype(np.float32),
+        "specular": svbsdf.specular.astype(np.float32),
+        "transmittance": svbsdf.transmittance.astype(np.float32),
+        "opacity": opacity,
+    }
+
+
+def _resize(pixels: np.ndarray, size: tuple[int, int], filtername: str) -> np.ndarray:
+    """OpenImageIO resize of a (H, W[, C]) float32 array to size = (height, width)."""
+    import OpenImageIO as oiio
+
+    arr = np.ascontiguousarray(pixels, dtype=np.float32)
+    flat = arr.ndim == 2
+    if flat:
+        arr = arr[..., None]
+    src = oiio.ImageBuf(arr)
+    h, w = size
+    roi = oiio.ROI(0, w, 0, h, 0, 1, 0, arr.shape[2])
+    dst = oiio.ImageBufAlgo.resize(src, filtername=filtername, roi=roi)
+    if dst.has_error:
+        raise ExportError(f"texture resampling failed: {dst.geterror()}")
+    out = np.asarray(dst.get_pixels(oiio.FLOAT), dtype=np.float32).reshape(h, w, arr.shape[2])
+    return out[..., 0] if flat else out
+
+
+def limit_resolution(svbsdf: Svbsdf, max_texture: int | None) -> Svbsdf:
+    """Downsample every map so the longest side is at most `max_texture` pixels, keeping the physical size.
+
+    Albedo is filtered in linear light; normals are filtered then renormalised; the opacity map is filtered as a
+    coverage fraction and thresholded at 0.5 so it stays binary (a majority vote, steadier than nearest-neighbour
+    on lace). The texel size grows by the same factor, so the asset keeps the scan's real-world size.
+
+    Parameters
+    ----------
+    svbsdf : Svbsdf
+    max_texture : int or None
+        Longest side in pixels; None or a value >= the current size returns `svbsdf` unchanged.
+    """
+    if max_texture is None:
+        return svbsdf
+    if int(max_texture) != max_texture or max_texture < 1:
+        raise InputError(f"--max-texture must be a positive whole number of pixels, got {max_texture}")
+    h, w = svbsdf.shape
+    longest = max(h, w)
+    if longest <= max_texture:
+        return svbsdf
+    factor = max_texture / longest
+    size = (max(1, round(h * factor)), max(1, round(w * factor)))
+    # "lanczos3" is sharp but rings on hard lace edges; "triangle" is smooth, fast (ECOSYSTEM) and cannot overshoot.
+    filt = "triangle"
+    normal = _resize(svbsdf.normal, size, filt)
+    normal[..., 2] = np.maximum(normal[..., 2], 0.0)
+    normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-8)
+    flat = np.linalg.norm(normal, axis=-1) < 0.5  # only where opposite normals cancelled exactly
+    normal[flat] = (0.0, 0.0, 1.0)
+    resized = {
+        "albedo": np.clip(_resize(svbsdf.albedo, size, filt), 0.0, 1.0),
+        "normal": normal,
+        "roughness": np.clip(_resize(svbsdf.roughness, size, filt), 0.0, 1.0),
+        "specular": np.clip(_resize(svbsdf.specular, size, filt), 0.0, 1.0),
+        "transmittance": np.clip(_resize(svbsdf.transmittance, size, filt), 0.0, 1.0),
+        "opacity": _resize(svbsdf.opacity.astype(np.float32), size, "box") >= 0.5,
+    }
+    texel = svbsdf.texel_size * (w / size[1])
+    metadata = dict(svbsdf.metadata)
+    metadata["resampled_from"] = [h, w]
+    return svbsdf.replace(texel_size=texel, metadata=metadata, **resized)
+
+
+class TexturesExporter:
+    """Writes `textures/` (the PNG maps and, with `options.exr`, the EXR) into the asset folder."""
+
+    name = "textures"
+
+    def write(self, svbsdf: Svbsdf, asset_dir, name: str, options) -> dict[str, str]:
+        """Write the maps; returns role -> path relative to `asset_dir`.
+
+        Parameters
+        ----------
+        svbsdf : Svbsdf
+        asset_dir : path-like
+            The (temporary) asset folder; `textures/` is created inside it.
+        name : str
+            Asset name, the stem of every file.
+        options : usdmat.export.ExportOptions
+            Uses `bits` (8 or 16) and `exr`.
+        """
+        from usdmat import imageio
+
+        bits = int(getattr(options, "bits", 8))
+        if bits not in (8, 16):
+            raise InputError(f"texture bit depth must be 8 or 16, got {bits}")
+        exr = bool(getattr(options, "exr", False))
+        files = texture_files(name, exr=exr)
+        root = Path(asset_dir)
+        (root / TEXTURE_DIR).mkdir(parents=True, exist_ok=True)
+        ppi = svbsdf.ppi
+        maps = encode_maps(svbsdf)
+        depth = {"basecolor": 8, "opacity": 8}  # sRGB colour and a binary mask gain nothing from 16 bits
+        for role in MAP_ROLES:
+            imageio.write_png(root / files[role], maps[role], bits=depth.get(role, bits), ppi=ppi)
+        if exr:
+            channels = {
+                "albedo": svbsdf.albedo,
+                "normal": svbsdf.normal,
+                "roughness": svbsdf.roughness,
+                "specular": svbsdf.specular,
+                "transmittance": svbsdf.transmittance,
+                "opacity": svbsdf.opacity.astype(np.float32),
+            }
+            attributes = {"usdmat:ppi": float(ppi), "usdmat:texelSize": float(svbsdf.texel_size),
+                          "usdmat:albedoColorSpace": "lin_rec709"}
+            imageio.write_exr(root / files["maps_exr"], channels, attributes=attributes)
+        return files

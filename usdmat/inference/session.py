@@ -1,0 +1,138 @@
+"""onnxruntime sessions: created once per (model file, threads, providers) and reused.
+
+Creating a session parses the graph and runs the optimiser (tens to hundreds of milliseconds for a U-Net), so a
+batch of scans must not pay it per scan. Execution providers are chosen from what this onnxruntime build offers,
+accelerators first; the CPU provider is always last so that an accelerator can hand unsupported nodes back.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from pathlib import Path
+
+from usdmat.errors import InputError, ModelError
+
+__all__ = ["PREFERRED_PROVIDERS", "choose_providers", "default_threads", "get_session", "clear_cache", "cache_size"]
+
+#: accelerators in order of preference; only those onnxruntime reports as available are used
+PREFERRED_PROVIDERS = ("CUDAExecutionProvider", "DmlExecutionProvider", "CoreMLExecutionProvider")
+_CPU = "CPUExecutionProvider"
+
+_lock = threading.Lock()
+_cache: dict[tuple, object] = {}
+
+
+def choose_providers(requested=None) -> list[str]:
+    """The execution providers to use, best first.
+
+    Parameters
+    ----------
+    requested : sequence of str or None
+        Explicit provider names. None picks every available provider of :data:`PREFERRED_PROVIDERS`, then the CPU.
+        Provider-specific options are not taken here; the defaults of each provider are used.
+
+    Returns
+    -------
+    list of str, always ending with "CPUExecutionProvider"
+
+    Raises
+    ------
+    InputError
+        When a requested provider is not available in this onnxruntime build.
+    """
+    import onnxruntime as ort
+
+    available = list(ort.get_available_providers())
+    if requested is None:
+        chosen = [p for p in PREFERRED_PROVIDERS if p in available]
+    else:
+        missing = [p for p in requested if p not in available]
+        if missing:
+            raise InputError(f"execution provider(s) {missing} are not available; this onnxruntime offers {available}")
+        chosen = [p for p in requested if p != _CPU]
+    return chosen + [_CPU]
+
+
+def default_threads() -> int:
+    """Intra-op threads when none are asked for: the CPUs this process may run on."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _key(path: Path, threads: int, providers: tuple[str, ...]) -> tuple:
+    # size and mtime are part of the key so a model file replaced on disk (a new training run) is not served stale
+    st = path.stat()
+    return (str(path), st.st_size, st.st_mtime_ns, threads, providers)
+
+
+def get_session(path, *, threads: int | None = None, providers=None):
+    """An `onnxruntime.InferenceSession` for the model at `path`, cached.
+
+    Parameters
+    ----------
+    path : str or Path
+        An existing `.onnx` file.
+    threads : int or None
+        Intra-op thread count (None: :func:`default_threads`). Inter-op parallelism is off: the networks are
+        chains of convolutions and tiles run one at a time, so a second pool would only compete for cores.
+    providers : sequence of str or None
+        See :func:`choose_providers`.
+
+    Returns
+    -------
+    onnxruntime.InferenceSession
+
+    Raises
+    ------
+    ModelError
+        When the file is missing or onnxruntime cannot load it (corrupt bytes, unsupported opset, invalid graph).
+    """
+    import onnxruntime as ort
+
+    path = Path(path).resolve()
+    if threads is None:
+        threads = default_threads()
+    if int(threads) < 1:
+        raise InputError(f"threads must be >= 1, got {threads}")
+    threads = int(threads)
+    chosen = tuple(choose_providers(providers))
+    if not path.is_file():
+        raise ModelError(f"model file not found: {path}")
+    key = _key(path, threads, chosen)
+    with _lock:
+        session = _cache.get(key)
+        if session is not None:
+            return session
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = threads
+        opts.inter_op_num_threads = 1
+        opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        opts.log_severity_level = 3  # onnxruntime's warnings about unused providers are noise for a user
+        try:
+            session = ort.InferenceSession(str(path), sess_options=opts, providers=list(chosen))
+        except Exception as exc:  # onnxruntime raises its own pybind classes (InvalidProtobuf, Fail, ...)
+            raise ModelError(
+                f"{path}: onnxruntime cannot load this model ({type(exc).__name__}: {str(exc).strip()[:300]}); "
+                "the file is corrupt or not an ONNX model — restore it from the package or re-export it"
+            ) from exc
+        # a replaced file gets a new key; drop the sessions of its older versions so they do not pile up
+        for old in [k for k in _cache if k[0] == key[0] and k[1:3] != key[1:3]]:
+            del _cache[old]
+        _cache[key] = session
+        return session
+
+
+def clear_cache() -> None:
+    """Forget every cached session (frees their memory once no caller holds them)."""
+    with _lock:
+        _cache.clear()
+
+
+def cache_size() -> int:
+    """Number of cached sessions."""
+    with _lock:
+        return len(_cache)

@@ -1,0 +1,267 @@
+"""Tiled inference of any image size with bounded memory and no visible seams.
+
+A fully convolutional network's output at a pixel depends only on the input inside its receptive field, so an
+image can be cut into tiles that overlap by more than that field and stitched back. Per axis:
+
+- every tile is extended by a *halo* of ``ceil(receptive_field / 2)`` pixels; outputs inside the halo saw the
+  network's zero padding instead of the image, so they get weight 0;
+- the image itself is extended by reflection (``d c b | a b c d | c b a``), so border pixels see image-like context
+  and tile sizes can be rounded up to the model's size multiple (an image smaller than a tile gets one padded tile);
+- tile starts are spaced by multiples of the size multiple: a U-Net's pooling grid then lines up identically in
+  every tile, which is what makes tiled output equal untiled output rather than merely close;
+- where two tiles' valid parts overlap their outputs are cross-faded with complementary raised-cosine ramps
+  (sin² + cos² = 1, so the weights are a partition of unity), and even a network whose halo is too small changes
+  smoothly instead of jumping at a tile edge.
+
+Tiles run one at a time and accumulate into float32 output and weight buffers of the image's size; peak memory is
+those buffers plus one tile's activations, whatever the image size.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable, Iterator
+
+import numpy as np
+
+from usdmat.errors import InputError, ModelError
+
+__all__ = ["DEFAULT_TILE", "DEFAULT_BLEND", "AxisPlan", "TilePlan", "plan_tiles", "reflect_indices",
+           "extract_tile", "run_tiled", "infer"]
+
+#: tile edge in pixels (before halo growth); 1024² keeps a small U-Net's activations to a few hundred MB
+DEFAULT_TILE = 1024
+#: minimum width of the cosine cross-fade between neighbouring tiles, pixels
+DEFAULT_BLEND = 32
+
+
+def _round_up(value: int, multiple: int) -> int:
+    return -(-int(value) // multiple) * multiple
+
+
+@dataclass(frozen=True)
+class AxisPlan:
+    """Tile layout along one axis.
+
+    Attributes
+    ----------
+    length : image length, pixels
+    tile : tile length, a multiple of the size multiple
+    halo : pixels at each inner tile edge whose output is discarded
+    starts : tile start positions in image coordinates (the first is negative: reflected context)
+    """
+
+    length: int
+    tile: int
+    halo: int
+    starts: tuple
+
+    def fade(self, k: int) -> tuple[int, int]:
+        """(start, width) in image coordinates of the cross-fade between tile `k` and tile `k + 1`.
+
+        It is centred in the two tiles' valid overlap (outside both halos) and at most as wide as the spacing of
+        their starts, so consecutive cross-fades never overlap and no pixel is shared by three tiles.
+        """
+        s, t, h = self.starts, self.tile, self.halo
+        lo, hi = s[k + 1] + h, s[k] + t - h
+        width = min(hi - lo, s[k + 1] - s[k])
+        return lo + (hi - lo - width) // 2, width
+
+    def window(self, k: int) -> np.ndarray:
+        """Blend weights of tile `k` along this axis, (tile,) float32 in [0, 1].
+
+        Across each cross-fade (:meth:`fade`) this tile ramps with sin² (up) or cos² (down) while its neighbour does
+        the opposite, so the weights of all tiles sum to exactly 1 at every pixel; outside the cross-fades a pixel
+        belongs to one tile. Sides facing the image border stay 1 (their halo lies in the reflected margin).
+        """
+        w = np.ones(self.tile, np.float64)
+        s = self.starts[k]
+        if k > 0:
+            start, width = self.fade(k - 1)
+            a = start - s
+            w[:a] = 0.0
+            w[a:a + width] = np.sin(0.5 * np.pi * (np.arange(width) + 0.5) / width) ** 2
+        if k < len(self.starts) - 1:
+            start, width = self.fade(k)
+            a = start - s
+            w[a:a + width] = np.cos(0.5 * np.pi * (np.arange(width) + 0.5) / width) ** 2
+            w[a + width:] = 0.0
+        return w.astype(np.float32)
+
+
+def _plan_axis(length: int, tile: int, halo: int, multiple: int, blend: int) -> AxisPlan:
+    left = _round_up(halo, multiple)  # reflected context before pixel 0, aligned to the multiple
+    single = _round_up(left + length + halo, multiple)
+    if single <= tile:
+        return AxisPlan(length, single, halo, (-left,))
+    # the largest stride that still leaves `blend` pixels of valid overlap, in units of the multiple
+    stride_units = (tile - 2 * halo - blend) // multiple
+    span_units = -(-(length + halo - tile + left) // multiple)  # first start to last start
+    count = 1 + -(-span_units // stride_units)
+    # spread the starts evenly: every overlap is at least the minimum, none is needlessly small
+    starts = tuple(-left + multiple * round(k * span_units / (count - 1)) for k in range(count))
+    return AxisPlan(length, tile, halo, starts)
+
+
+@dataclass(frozen=True)
+class TilePlan:
+    """Tile layout of an image: the product of a row plan and a column plan."""
+
+    rows: AxisPlan
+    cols: AxisPlan
+
+    @property
+    def count(self) -> int:
+        """Number of tiles."""
+        return len(self.rows.starts) * len(self.cols.starts)
+
+    @property
+    def tile_shape(self) -> tuple[int, int]:
+        """(height, width) of every tile, halo and padding included."""
+        return self.rows.tile, self.cols.tile
+
+    @property
+    def processed_pixels(self) -> int:
+        """Pixels the network runs on, overlap and padding included (for FLOP accounting)."""
+        return self.count * self.rows.tile * self.cols.tile
+
+    def __iter__(self) -> Iterator[tuple[int, int, int, int]]:
+        """(row index, col index, y0, x0) of every tile, row-major."""
+        for i, y0 in enumerate(self.rows.starts):
+            for j, x0 in enumerate(self.cols.starts):
+                yield i, j, y0, x0
+
+
+def plan_tiles(shape, *, receptive_field: int, multiple: int = 1, tile: int = DEFAULT_TILE,
+               blend: int = DEFAULT_BLEND, halo: int | None = None) -> TilePlan:
+    """Lay out tiles for an image of `shape` (H, W).
+
+    Parameters
+    ----------
+    shape : (H, W), both >= 1
+    receptive_field : pixels; the halo is ``ceil(receptive_field / 2)`` unless `halo` is given
+    multiple : the model's size multiple; tile sizes and tile spacing are multiples of it
+    tile : wanted tile edge. It grows to ``2 * halo + blend + multiple`` (rounded up to the multiple) when smaller,
+        because a tile must keep some valid pixels; it shrinks per axis to fit an image smaller than a tile.
+    blend : minimum cross-fade width between neighbouring tiles (>= 1)
+    halo : override of the discarded margin (tests use a too-small halo to show the blend still hides seams)
+
+    Raises
+    ------
+    InputError
+        For an empty image or non-positive parameters.
+    """
+    h_img, w_img = (int(v) for v in shape)
+    if h_img < 1 or w_img < 1:
+        raise InputError(f"cannot tile an empty image of shape {h_img}x{w_img}")
+    if multiple < 1 or blend < 1 or receptive_field < 1:
+        raise InputError(f"tiling needs multiple >= 1, blend >= 1, receptive_field >= 1; got {multiple}, {blend}, "
+                         f"{receptive_field}")
+    halo = int(math.ceil(receptive_field / 2)) if halo is None else int(halo)
+    if halo < 0:
+        raise InputError(f"halo must be >= 0, got {halo}")
+    tile = max(_round_up(tile, multiple), _round_up(2 * halo + blend + multiple, multiple))
+    return TilePlan(_plan_axis(h_img, tile, halo, multiple, blend), _plan_axis(w_img, tile, halo, multiple, blend))
+
+
+def reflect_indices(indices: np.ndarray, length: int) -> np.ndarray:
+    """Map any integer positions into [0, length) by repeated mirror reflection without repeating the edge pixel.
+
+    Equivalent to `np.pad(..., mode="reflect")` for every pad width; a length-1 axis repeats its only pixel.
+    """
+    idx = np.asarray(indices, dtype=np.int64)
+    if length == 1:
+        return np.zeros_like(idx)
+    period = 2 * (length - 1)
+    r = np.abs(idx) % period
+    return np.where(r >= length, period - r, r)
+
+
+def extract_tile(image: np.ndarray, y0: int, x0: int, th: int, tw: int) -> np.ndarray:
+    """The (th, tw, C) window of `image` starting at (y0, x0), reflected where it leaves the image; a copy."""
+    h, w = image.shape[:2]
+    if y0 >= 0 and x0 >= 0 and y0 + th <= h and x0 + tw <= w:
+        return image[y0:y0 + th, x0:x0 + tw].copy()
+    rows = reflect_indices(np.arange(y0, y0 + th), h)
+    cols = reflect_indices(np.arange(x0, x0 + tw), w)
+    return image[rows[:, None], cols[None, :]]
+
+
+def run_tiled(
+    fn: Callable[[np.ndarray], dict],
+    image: np.ndarray,
+    out_channels: dict,
+    plan: TilePlan,
+    *,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[str, np.ndarray]:
+    """Run `fn` tile by tile over `image` and blend the outputs.
+
+    Parameters
+    ----------
+    fn : callable (1, C, th, tw) float32 -> {name: (1, Ck, th, tw) array}
+    image : (H, W, C) float32, channels last, already encoded the way `fn` expects
+    out_channels : {name: Ck}, the outputs to keep
+    plan : from :func:`plan_tiles` for `image.shape[:2]`
+    progress : called as progress(done, total) after every tile
+
+    Returns
+    -------
+    {name: (H, W, Ck) float32}
+    """
+    image = np.asarray(image, dtype=np.float32)
+    if image.ndim != 3:
+        raise InputError(f"tiled inference expects a (H, W, C) image, got shape {image.shape}")
+    h, w = image.shape[:2]
+    if (plan.rows.length, plan.cols.length) != (h, w):
+        raise InputError(f"tile plan is for {plan.rows.length}x{plan.cols.length}, image is {h}x{w}")
+    th, tw = plan.tile_shape
+    acc = {name: np.zeros((h, w, c), np.float32) for name, c in out_channels.items()}
+    weight = np.zeros((h, w), np.float32)
+    row_windows = [plan.rows.window(i) for i in range(len(plan.rows.starts))]
+    col_windows = [plan.cols.window(j) for j in range(len(plan.cols.starts))]
+    done, total = 0, plan.count
+    for i, j, y0, x0 in plan:
+        tile = extract_tile(image, y0, x0, th, tw)
+        batch = np.ascontiguousarray(tile.transpose(2, 0, 1)[None])
+        del tile
+        outputs = fn(batch)
+        # the part of the tile that lies inside the image, in image and in tile coordinates
+        iy0, iy1, ix0, ix1 = max(y0, 0), min(y0 + th, h), max(x0, 0), min(x0 + tw, w)
+        ly0, ly1, lx0, lx1 = iy0 - y0, iy1 - y0, ix0 - x0, ix1 - x0
+        win = row_windows[i][ly0:ly1, None] * col_windows[j][None, lx0:lx1]
+        for name, channels in out_channels.items():
+            out = outputs.get(name)
+            if out is None or out.shape != (1, channels, th, tw):
+                got = None if out is None else out.shape
+                raise ModelError(f"network output {name!r} has shape {got}, expected {(1, channels, th, tw)}")
+            part = out[0, :, ly0:ly1, lx0:lx1] * win[None]
+            acc[name][iy0:iy1, ix0:ix1] += part.transpose(1, 2, 0)
+        weight[iy0:iy1, ix0:ix1] += win
+        del outputs
+        done += 1
+        if progress is not None:
+            progress(done, total)
+    if not np.all(weight > 0):  # a planning bug, never a user error
+        raise RuntimeError("tile plan left pixels without weight")
+    for buf in acc.values():
+        for r0 in range(0, h, 1024):  # in place, in row bands, so no image-sized temporary appears
+            buf[r0:r0 + 1024] /= weight[r0:r0 + 1024, :, None]
+    return acc
+
+
+def infer(model, image: np.ndarray, *, tile: int | None = None, blend: int = DEFAULT_BLEND,
+          halo: int | None = None, progress=None) -> dict[str, np.ndarray]:
+    """Tiled inference of a checked `usdmat.inference.registry.Model` on a standardised (H, W, 3) image.
+
+    The halo, size multiple and output channels come from the model's metadata.
+
+    Returns
+    -------
+    {output name: (H, W, Ck) float32}
+    """
+    info = model.info
+    plan = plan_tiles(image.shape[:2], receptive_field=info.receptive_field, multiple=info.size_multiple,
+                      tile=tile or DEFAULT_TILE, blend=blend, halo=halo)
+    return run_tiled(model.run, image, model.output_channels, plan, progress=progress)

@@ -1,0 +1,275 @@
+"""`convert()`: one scan file (or `Scan`) to a finished asset folder — the main job a user runs.
+
+Stages: read the scan, decide its illumination, delight it (directional scans only: a dual-lamp diffuse scan is
+already albedo-like, as in the paper), estimate the SVBSDF, and hand the `Svbsdf` to `usdmat.export.export_asset`,
+which writes `OUT/<name>/` atomically with `report.json`. Models are loaded and checked before the scan is read, so a
+broken installation fails in a second, not after minutes of inference. Nothing is written before the export stage,
+and a run that fails or is interrupted there leaves nothing behind (see :func:`_cleanup`).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from usdmat.errors import InputError
+
+__all__ = ["convert", "decide_illumination", "default_name", "ILLUMINATION_CHOICES", "PROFILES", "SHADINGS",
+           "GEOMETRIES"]
+
+ILLUMINATION_CHOICES = ("auto", "directional", "diffuse")
+PROFILES = ("arkit", "full")
+SHADINGS = ("openpbr", "standard_surface")
+GEOMETRIES = ("plane", "sphere", "cloth", "roll")
+
+
+def _choice(name: str, value, allowed) -> None:
+    if value not in allowed:
+        raise InputError(f"{name} must be one of {', '.join(allowed)}; got {value!r}")
+
+
+def default_name(source) -> str:
+    """An asset name from a scan's file name: letters, digits and underscores, not starting with a digit."""
+    stem = Path(str(source)).stem if source else "material"
+    name = re.sub(r"[^A-Za-z0-9_]", "_", stem).strip("_") or "material"
+    return f"m_{name}" if name[0].isdigit() else name
+
+
+def decide_illumination(scan, requested: str = "auto") -> dict:
+    """Whether the scan needs delighting, and why.
+
+    Order: an explicit `requested` value (the `--illumination` flag) wins; with "auto", the illumination the scan
+    records (set at acquisition), then the scanner profile of `scan.device` ("single_led" -> directional,
+    "dual_lamp" -> diffuse); with no information the scan is treated as directional. That default is the safe one:
+    a residual delighting network changes an unshaded scan little, while skipping delighting on a shaded scan
+    bakes the shading into the albedo.
+
+    Returns
+    -------
+    {"illumination": "directional" | "diffuse", "source": "flag" | "scan" | "device profile" | "default",
+     "reason": str}
+    """
+    _choice("illumination", requested, ILLUMINATION_CHOICES)
+    device = scan.device or {}
+    device_value = None
+    if device.get("illumination") in ("single_led", "dual_lamp"):
+        device_value = "directional" if device["illumination"] == "single_led" else "diffuse"
+    if requested != "auto":
+        reason = f"--illumination {requested}"
+        if device_value and device_value != requested:
+            reason += f" (overrides the scanner profile, which says {device_value})"
+        return {"illumination": requested, "source": "flag", "reason": reason}
+    if scan.illumination in ("directional", "diffuse"):
+        return {"illumination": scan.illumination, "source": "scan", "reason": "recorded in the scan at capture"}
+    if device_value:
+        model = " ".join(str(device.get(k, "")) for k in ("maker", "model")).strip() or "the scanner"
+        return {"illumination": device_value, "source": "device profile",
+                "reason": f"{model} lights the glass with {device['illumination'].replace('_', ' ')}"}
+    return {"illumination": "directional", "source": "default",
+            "reason": "no illumination recorded and no scanner profile: assumed a single-lamp directional scan "
+                      "(pass --illumination diffuse for a dual-lamp scan)"}
+
+
+def _notify(progress, stage: str, done: int, total: int) -> None:
+    if progress is not None:
+        progress(stage, done, total)
+
+
+def _cleanup(asset_dir: Path, existed: bool, created_dirs: list[Path], started: float) -> None:
+    """Remove what a failed export left: the asset folder if it is new, its temporaries, folders made for it.
+
+    `export_asset` writes atomically, so normally there is nothing to remove; this guards against exporters that
+    do not, and against temporaries orphaned when the process was interrupted between two renames.
+    """
+    if not existed and asset_dir.exists():
+        shutil.rmtree(asset_dir, ignore_errors=True)
+    parent = asset_dir.parent
+    if parent.is_dir():
+        for tmp in parent.glob(f".{asset_dir.name}.*"):
+            try:
+                if tmp.stat().st_mtime >= started - 1.0:
+                    shutil.rmtree(tmp, ignore_errors=True) if tmp.is_dir() else tmp.unlink(missing_ok=True)
+            except OSError:
+                pass
+    for folder in reversed(created_dirs):
+        try:
+            folder.rmdir()  # only if still empty
+        except OSError:
+            break
+
+
+def _make_dirs(folder: Path) -> list[Path]:
+    created = []
+    for p in reversed([folder, *folder.parents]):
+        if not p.exists():
+            created.append(p)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        from usdmat.errors import ExportError
+
+        raise ExportError(f"cannot create the output folder {folder}: {exc.strerror}") from exc
+    return created
+
+
+def convert(path_or_scan, out_dir, *, name=None, ppi=None, illumination="auto", profile="arkit",
+            shading="openpbr", geometry="plane", max_texture=None, exr=False, threads=None, models_dir=None,
+            progress=None, coarse=True, tile=None):
+    """Convert one flatbed scan into a USD asset folder `out_dir/<name>/`.
+
+    Parameters
+    ----------
+    path_or_scan : str, Path or usdmat.Scan
+        A scan file (TIFF, PNG, JPEG, EXR) or an already read scan.
+    out_dir : str or Path
+        Parent folder of the asset folder (created if missing).
+    name : str or None
+        Asset name; default from the file name (see :func:`default_name`).
+    ppi : float or None
+        Scan resolution; overrides the file's metadata (required when the file records none).
+    illumination : {"auto", "directional", "diffuse"}
+        See :func:`decide_illumination`; diffuse scans skip delighting.
+    profile, shading, geometry, max_texture, exr
+        Passed to `usdmat.export.export_asset`.
+    threads : int or None
+        onnxruntime intra-op threads (None: every CPU this process may use).
+    models_dir : str, Path or None
+        Folder with delight.onnx and svbsdf.onnx (else $USDMAT_MODELS, else the shipped models).
+    progress : callable(stage: str, done: int, total: int) or None
+        Called when a stage starts (done 0) and ends (done == total), and after every inference tile.
+        Stages: "read", "delight", "delight (coarse)", "svbsdf", "export".
+    coarse : bool
+        Run delighting's multi-scale coarse pass (`usdmat.inference.delight`).
+    tile : int or None
+        Inference tile edge in pixels (memory vs. overlap overhead); default `usdmat.inference.tiling.DEFAULT_TILE`.
+
+    Returns
+    -------
+    usdmat.export.report.AssetReport
+        Its `extra` holds the stages run, the timings of every stage, the model records and the illumination
+        decision; they are also in report.json.
+
+    Raises
+    ------
+    InputError, ModelError, ExportError
+        With a message that says what to change. Nothing is left in `out_dir` on any failure or interruption.
+    """
+    from usdmat.capture.scan import Scan, read_scan
+    from usdmat.inference.delight import DelitScan, delight
+    from usdmat.inference.registry import load_model
+    from usdmat.inference.session import choose_providers, default_threads
+    from usdmat.inference.svbsdf import estimate_svbsdf
+
+    started = time.time()
+    t_total = time.perf_counter()
+    _choice("illumination", illumination, ILLUMINATION_CHOICES)
+    _choice("profile", profile, PROFILES)
+    _choice("shading", shading, SHADINGS)
+    _choice("geometry", geometry, GEOMETRIES)
+    if max_texture is not None and (int(max_texture) != max_texture or max_texture < 1):
+        raise InputError(f"max_texture must be a positive whole number of pixels, got {max_texture!r}")
+    if threads is not None and (int(threads) != threads or threads < 1):
+        raise InputError(f"threads must be a positive whole number, got {threads!r}")
+    if ppi is not None and not (float(ppi) > 0):
+        raise InputError(f"ppi must be positive, got {ppi!r}")
+    if name is not None and not str(name).strip():
+        raise InputError("name must not be empty")
+    threads = int(threads) if threads is not None else default_threads()
+    timings: dict[str, float] = {}
+    stages: list[str] = []
+    models: dict = {}
+
+    def load(kind):
+        model = load_model(kind, models_dir=models_dir, threads=threads)
+        models[kind] = model.info.to_json()
+        return model
+
+    # fail fast on a broken installation: check the models before reading a large scan
+    t0 = time.perf_counter()
+    svbsdf_model = load("svbsdf")
+    delight_model = load("delight") if illumination == "directional" else None
+    timings["models"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    _notify(progress, "read", 0, 1)
+    if isinstance(path_or_scan, Scan):
+        scan = path_or_scan if ppi is None else replace(path_or_scan, ppi=float(ppi))
+        source = scan.source
+    else:
+        source = os.fspath(path_or_scan)
+        if not Path(source).is_file():
+            raise InputError(f"{source}: no such scan file")
+        scan = read_scan(source, ppi=ppi)
+    stages.append("read")
+    timings["read"] = time.perf_counter() - t0
+    _notify(progress, "read", 1, 1)
+    name = str(name) if name is not None else default_name(source)
+    decision = decide_illumination(scan, illumination)
+
+    if decision["illumination"] == "directional":
+        if delight_model is None:
+            t0 = time.perf_counter()
+            delight_model = load("delight")
+            timings["models"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        delit = delight(scan, model=delight_model, tile=tile, coarse=coarse, progress=progress)
+        timings["delight"] = time.perf_counter() - t0
+        timings.update(delit.timings)
+        stages.append("delight")
+    else:
+        delit = DelitScan.from_scan(scan, reason=f"diffuse scan ({decision['reason']}): delighting skipped")
+    scan_record = {"source": source, "shape": list(scan.shape), "ppi": scan.ppi, "device": scan.device,
+                   "metadata": dict(scan.metadata)}
+    del scan  # a 22 MP scan is 270 MB; the caller's own Scan (if any) is untouched
+
+    t0 = time.perf_counter()
+    svbsdf = estimate_svbsdf(delit, model=svbsdf_model, tile=tile, progress=progress,
+                             metadata={"models": {k: v["version"] for k, v in models.items()}})
+    timings["svbsdf"] = time.perf_counter() - t0
+    timings.update(svbsdf.metadata.get("timings", {}))
+    stages.append("svbsdf")
+    delit_details = dict(delit.details)
+    del delit
+
+    extra = {
+        "stages": stages + ["export"],
+        "timings": dict(timings),
+        "models": models,
+        "illumination": decision,
+        "delight": delit_details,
+        "svbsdf": {k: v for k, v in svbsdf.metadata.items() if k != "timings"},
+        "scan": scan_record,
+        "runtime": {"threads": threads, "providers": choose_providers(), "tile": tile, "coarse": bool(coarse)},
+    }
+    provenance = {"scan": scan_record, "illumination": decision,
+                  "models": {k: {"version": v["version"], "sha256": v["sha256"]} for k, v in models.items()}}
+
+    out_dir = Path(out_dir).expanduser().resolve()
+    asset_dir = out_dir / name
+    existed = asset_dir.exists()
+    created: list[Path] = []
+    t0 = time.perf_counter()
+    _notify(progress, "export", 0, 1)
+    try:
+        from usdmat.export import export_asset
+
+        created = _make_dirs(out_dir)
+        report = export_asset(svbsdf, out_dir, name, shading=shading, profile=profile, geometry=geometry,
+                              max_texture=max_texture, exr=exr, provenance=provenance, report_extra=extra)
+    except BaseException:
+        _cleanup(asset_dir, existed, created, started)
+        raise
+    timings["export"] = time.perf_counter() - t0
+    timings["total"] = time.perf_counter() - t_total
+    _notify(progress, "export", 1, 1)
+    # report.json already holds the pipeline stages through `extra`; the in-memory report gets the whole picture
+    for key, value in timings.items():
+        report.timings.setdefault(key, value)
+    report.extra.setdefault("timings", {}).update({"export": timings["export"], "total": timings["total"]})
+    for kind, record in models.items():
+        report.models.setdefault(kind, record)
+    return report

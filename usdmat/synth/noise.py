@@ -1,0 +1,288 @@
+"""Seeded, vectorised noise and sampling primitives shared by the material families.
+
+Everything takes a ``numpy.random.Generator`` and returns float32 arrays; nothing loops over pixels in Python.
+Band-limited noise is filtered white noise in Fourier space (periodic, one FFT pair), cell noise is a jittered grid
+searched over 3x3 neighbours, fibres are short curves splatted with ``np.bincount``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import fft as sfft
+from scipy import ndimage
+
+__all__ = [
+    "log_uniform",
+    "uniform",
+    "smoothstep",
+    "pixel_grid",
+    "rotate",
+    "band_noise",
+    "cell_noise",
+    "splat_fibres",
+    "sample_bilinear",
+    "shift_rows",
+    "blur",
+]
+
+
+def uniform(rng: np.random.Generator, bounds) -> float:
+    """One draw, uniform in ``bounds = (low, high)``."""
+    lo, hi = bounds
+    return float(rng.uniform(lo, hi)) if hi > lo else float(lo)
+
+
+def log_uniform(rng: np.random.Generator, bounds) -> float:
+    """One draw, log-uniform in ``bounds = (low, high)`` (both > 0)."""
+    lo, hi = bounds
+    return float(np.exp(rng.uniform(np.log(lo), np.log(hi)))) if hi > lo else float(lo)
+
+
+def smoothstep(edge0: float, edge1: float, x: np.ndarray) -> np.ndarray:
+    """Hermite step from 0 at ``edge0`` to 1 at ``edge1``; (...,) float32."""
+    t = np.clip((np.asarray(x, np.float32) - np.float32(edge0)) / np.float32(edge1 - edge0), 0.0, 1.0)
+    return t * t * (np.float32(3.0) - np.float32(2.0) * t)
+
+
+def pixel_grid(shape: tuple[int, int], texel: float) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel-centre coordinates in metres, origin at the image centre.
+
+    Returns
+    -------
+    x : (1, W) float32, metres toward image right
+    y : (H, 1) float32, metres toward image *down* (row direction)
+    """
+    h, w = shape
+    x = ((np.arange(w, dtype=np.float32) - (w - 1) / 2) * np.float32(texel))[None, :]
+    y = ((np.arange(h, dtype=np.float32) - (h - 1) / 2) * np.float32(texel))[:, None]
+    return x, y
+
+
+def rotate(x: np.ndarray, y: np.ndarray, angle_rad: float) -> tuple[np.ndarray, np.ndarray]:
+    """Coordinates in a frame rotated by ``angle_rad``; broadcasts (1, W) and (H, 1) to (H, W)."""
+    c, s = np.float32(np.cos(angle_rad)), np.float32(np.sin(angle_rad))
+    return c * x + s * y, -s * x + c * y
+
+
+def _freqs(shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    fy = sfft.fftfreq(shape[0]).astype(np.float32)[:, None]
+    fx = sfft.rfftfreq(shape[1]).astype(np.float32)[None, :]
+    return fy, fx
+
+
+def band_noise(
+    rng: np.random.Generator,
+    shape: tuple[int, int],
+    wavelength_px: tuple[float, float],
+    *,
+    beta: float = 1.0,
+    anisotropy: float = 1.0,
+    angle_rad: float = 0.0,
+    count: int = 1,
+) -> np.ndarray:
+    """Band-limited, zero-mean, unit-variance Gaussian noise.
+
+    Power falls as ``|f|^-beta`` between the wavelengths ``wavelength_px = (short, long)`` (pixels), with Gaussian
+    roll-offs outside. ``anisotropy > 1`` stretches the features along ``angle_rad`` (measured from image x).
+
+    Returns
+    -------
+    (H, W) float32, or (count, H, W) when ``count > 1``. Periodic.
+    """
+    short, long_ = max(float(wavelength_px[0]), 2.0), max(float(wavelength_px[1]), 2.0)
+    short, long_ = min(short, long_), max(short, long_)
+    fy, fx = _freqs(shape)
+    c, s = np.float32(np.cos(angle_rad)), np.float32(np.sin(angle_rad))
+    along = fx * c + fy * s  # frequency along the stretch direction (features long there -> low freq)
+    across = -fx * s + fy * c
+    f = np.sqrt((along * np.float32(anisotropy)) ** 2 + across ** 2)
+    f_hi, f_lo = 1.0 / short, 1.0 / long_
+    amp = np.power(np.maximum(f, f_lo * 0.25), np.float32(-beta / 2.0))
+    amp *= np.exp(-0.5 * (f / f_hi) ** 2).astype(np.float32)  # soft cut above the shortest wavelength
+    amp *= (1.0 - np.exp(-0.5 * (f / f_lo) ** 4)).astype(np.float32)  # and below the longest
+    amp[0, 0] = 0.0
+    white = rng.standard_normal((count,) + tuple(shape), dtype=np.float32)
+    out = sfft.irfft2(sfft.rfft2(white, workers=1) * amp, s=shape, workers=1).astype(np.float32)
+    out /= np.maximum(out.std(axis=(1, 2), keepdims=True), np.float32(1e-12))
+    return out[0] if count == 1 else out
+
+
+def cell_noise(
+    rng: np.random.Generator,
+    u: np.ndarray,
+    v: np.ndarray,
+    *,
+    jitter: float = 0.9,
+    period: int = 64,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Worley (cellular) noise on coordinates already expressed in cell units.
+
+    Parameters
+    ----------
+    u, v : (H, W) float32
+        Coordinates in cells (one feature point per unit cell, jittered by ``jitter``).
+    period : int
+        The random table repeats every ``period`` cells (large enough not to be seen).
+
+    Returns
+    -------
+    f1, f2 : (H, W) float32
+        Distances (cells) to the nearest and second-nearest feature points.
+    cell_id : (H, W) int64
+        Index of the nearest point's cell, for per-cell attributes (``cell_id % period**2``).
+    """
+    table = rng.uniform(0.5 - jitter / 2, 0.5 + jitter / 2, size=(2, period, period)).astype(np.float32)
+    iu = np.floor(u).astype(np.int64)
+    iv = np.floor(v).astype(np.int64)
+    fu = (u - iu).astype(np.float32)
+    fv = (v - iv).astype(np.float32)
+    f1 = np.full(u.shape, np.inf, np.float32)
+    f2 = np.full(u.shape, np.inf, np.float32)
+    best = np.zeros(u.shape, np.int64)
+    for dv in (-1, 0, 1):
+        for du in (-1, 0, 1):
+            cu = (iu + du) % period
+            cv = (iv + dv) % period
+            px = du + table[0, cv, cu] - fu
+            py = dv + table[1, cv, cu] - fv
+            d = np.sqrt(px * px + py * py)
+            closer = d < f1
+            f2 = np.where(closer, f1, np.minimum(f2, d))
+            best = np.where(closer, cv * period + cu, best)
+            f1 = np.where(closer, d, f1)
+    return f1, f2, best
+
+
+def splat_fibres(
+    rng: np.random.Generator,
+    shape: tuple[int, int],
+    count: int,
+    length_px: tuple[float, float],
+    width_px: float,
+    *,
+    curvature: float = 0.3,
+    angle_rad: float | None = None,
+    angle_spread_rad: float = np.pi,
+    max_points: int = 400_000,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Coverage of ``count`` short curved fibres (quadratic Bézier curves), splatted bilinearly and blurred.
+
+    Parameters
+    ----------
+    length_px : (float, float)
+        Fibre length range in pixels (log-uniform).
+    width_px : float
+        Fibre width in pixels (the splat is blurred with sigma = width / 2.35, at least 0.5 px).
+    curvature : float
+        Sideways bow of the control point as a fraction of the length.
+    angle_rad, angle_spread_rad : float
+        Mean orientation and the width of the uniform spread around it (``None``: isotropic).
+
+    Returns
+    -------
+    coverage : (H, W) float32
+        Sum of fibre coverage (can exceed 1 where fibres cross).
+    fibre_value : (H, W) float32
+        Coverage-weighted mean of a per-fibre uniform [0, 1) value (for per-fibre colour), 0.5 where empty.
+    """
+    h, w = shape
+    if count <= 0:
+        return np.zeros(shape, np.float32), np.full(shape, 0.5, np.float32)
+    lengths = np.exp(rng.uniform(np.log(length_px[0]), np.log(max(length_px[1], length_px[0] * 1.0001)), count))
+    pts_per = np.clip(np.ceil(lengths * 1.5).astype(np.int64), 3, None)
+    if pts_per.sum() > max_points:  # keep the cost bounded: fewer, equally long fibres
+        keep = max(1, int(count * max_points / pts_per.sum()))
+        lengths, pts_per, count = lengths[:keep], pts_per[:keep], keep
+    centre = rng.uniform(0, [h, w], size=(count, 2))
+    mean = rng.uniform(0, np.pi) if angle_rad is None else angle_rad
+    theta = mean + rng.uniform(-angle_spread_rad / 2, angle_spread_rad / 2, count)
+    direction = np.stack([np.sin(theta), np.cos(theta)], axis=1)
+    normal = np.stack([-direction[:, 1], direction[:, 0]], axis=1)
+    p0 = centre - direction * lengths[:, None] / 2
+    p2 = centre + direction * lengths[:, None] / 2
+    p1 = centre + normal * (lengths * curvature * rng.uniform(-1, 1, count))[:, None]
+    value = rng.random(count)
+    fibre = np.repeat(np.arange(count), pts_per)
+    starts = np.cumsum(pts_per) - pts_per
+    t = (np.arange(pts_per.sum()) - starts[fibre]) / (pts_per[fibre] - 1)
+    t = t[:, None]
+    pts = (1 - t) ** 2 * p0[fibre] + 2 * (1 - t) * t * p1[fibre] + t * t * p2[fibre]
+    r, c = pts[:, 0] % h, pts[:, 1] % w  # periodic: fibres wrap around like the band noise
+    r0, c0 = np.floor(r).astype(np.int64), np.floor(c).astype(np.int64)
+    fr, fc = r - r0, c - c0
+    weight = (lengths / pts_per)[fibre]  # length per point, so coverage ~ fibre length crossing the pixel
+    cov = np.zeros(h * w, np.float64)
+    val = np.zeros(h * w, np.float64)
+    for dr, dc, wgt in ((0, 0, (1 - fr) * (1 - fc)), (1, 0, fr * (1 - fc)), (0, 1, (1 - fr) * fc), (1, 1, fr * fc)):
+        idx = ((r0 + dr) % h) * w + (c0 + dc) % w
+        ww = wgt * weight
+        cov += np.bincount(idx, ww, minlength=h * w)
+        val += np.bincount(idx, ww * value[fibre], minlength=h * w)
+    sigma = max(width_px / 2.35, 0.5)
+    cov = cov.reshape(h, w)
+    val = val.reshape(h, w)
+    # a fibre of width w covers ~w pixels across its length: scale so a lone fibre's centre line reads about 1
+    scale = max(width_px, 1.0)
+    cov_b = ndimage.gaussian_filter(cov, sigma, mode="wrap") * scale
+    val_b = ndimage.gaussian_filter(val, sigma, mode="wrap") * scale
+    fibre_value = np.where(cov_b > 1e-6, val_b / np.maximum(cov_b, 1e-6), 0.5)
+    return cov_b.astype(np.float32), fibre_value.astype(np.float32)
+
+
+def sample_bilinear(image: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """Bilinear lookup with mirror-reflecting borders.
+
+    Parameters
+    ----------
+    image : (h, w) or (h, w, C) array (any dtype; computed in float32)
+    rows, cols : (H, W) float arrays, source pixel-centre coordinates
+
+    Returns
+    -------
+    (H, W) or (H, W, C) float32
+    """
+    h, w = image.shape[:2]
+
+    def reflect(idx, n):
+        period = 2 * n
+        idx = np.mod(idx, period)
+        return np.where(idx >= n, period - 1 - idx, idx)
+
+    r0 = np.floor(rows).astype(np.int64)
+    c0 = np.floor(cols).astype(np.int64)
+    fr = (rows - r0).astype(np.float32)
+    fc = (cols - c0).astype(np.float32)
+    ra, rb = reflect(r0, h), reflect(r0 + 1, h)
+    ca, cb = reflect(c0, w), reflect(c0 + 1, w)
+    if image.ndim == 3:
+        fr, fc = fr[..., None], fc[..., None]
+    img = image
+    top = img[ra, ca].astype(np.float32) * (1 - fc) + img[ra, cb].astype(np.float32) * fc
+    bottom = img[rb, ca].astype(np.float32) * (1 - fc) + img[rb, cb].astype(np.float32) * fc
+    return (top * (1 - fr) + bottom * fr).astype(np.float32)
+
+
+def shift_rows(arr: np.ndarray, shift: float) -> np.ndarray:
+    """``out[k] = arr[k - shift]`` along axis 0 with linear interpolation and edge clamping.
+
+    A positive shift moves content toward larger row indices (what a point at row k sees ``shift`` rows back).
+    """
+    n = arr.shape[0]
+    if abs(shift) < 1e-6:
+        return arr.copy()
+    s0 = int(np.floor(shift))
+    frac = np.float32(shift - s0)
+    idx0 = np.clip(np.arange(n) - s0, 0, n - 1)
+    idx1 = np.clip(np.arange(n) - s0 - 1, 0, n - 1)
+    return arr[idx0] * (1 - frac) + arr[idx1] * frac
+
+
+def blur(arr: np.ndarray, sigma_rows: float, sigma_cols: float | None = None, *, mode: str = "reflect") -> np.ndarray:
+    """Separable Gaussian blur over the first two axes (channels, if any, untouched); float32."""
+    sigma_cols = sigma_rows if sigma_cols is None else sigma_cols
+    out = np.asarray(arr, np.float32)
+    if sigma_rows > 0.05:
+        out = ndimage.gaussian_filter1d(out, sigma_rows, axis=0, mode=mode, truncate=3.0)
+    if sigma_cols > 0.05:
+        out = ndimage.gaussian_filter1d(out, sigma_cols, axis=1, mode=mode, truncate=3.0)
+    return out.astype(np.float32, copy=False)
