@@ -82,11 +82,12 @@ def fake_convert(source, out_dir, *, name=None, threads=None, models_dir=None, *
         mesh.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
         mesh.CreateExtentAttr([(0, 0, -0.05), (0.1, 0, 0)])
         stage.GetRootLayer().Save()
-        (tmp / "report.json").write_text("{}", encoding="utf-8")
-    return AssetReport(name=name, asset_dir=str(final), timings={"total": 0.01},
-                       files={"usda": f"{name}.usda", "basecolor": f"textures/{name}_basecolor.png",
-                              "report": "report.json"},
-                       models={"delight": {"version": "fake"}})
+        report = AssetReport(name=name, asset_dir=str(final), timings={"total": 0.01},
+                             files={"usda": f"{name}.usda", "basecolor": f"textures/{name}_basecolor.png",
+                                    "report": "report.json"},
+                             models={"delight": {"version": "fake"}})
+        (tmp / "report.json").write_text(report.dumps(), encoding="utf-8")
+    return report
 
 
 def _spec(library_dir: Path, source: Path, name: str, key: str = "0" * 64) -> dict:
@@ -170,6 +171,8 @@ def test_run_job_places_asset_with_thumbnail_and_stamp(tmp_path):
     stamp = library.read_stamp(lib / "a")
     assert stamp["key"] == "1" * 64 and stamp["files"] == result["files"]
     assert (lib / "a" / "thumbnail.png").is_file()
+    # report.json was written in staging; once placed it names the library folder
+    assert json.loads((lib / "a" / "report.json").read_text())["asset_dir"] == str(lib / "a")
     assert list((lib / library.STAGING_DIR).iterdir()) == []  # nothing left half-way
 
 
@@ -239,3 +242,201 @@ def test_index_lists_every_asset_and_the_usd_layer_composes(tmp_path):
     library_index.write_index(lib, results[:1], batch_info={})
     kept = json.loads(Path(paths["json"]).read_text())
     assert [a["name"] for a in kept["assets"]] == ["a", "b", "c"]
+
+
+# ------------------------------------------------------------------ real convert, fixture models, real Dask clusters
+
+
+@pytest.fixture(scope="module")
+def models_dir(tmp_path_factory):
+    import onnx_fixtures
+
+    folder = tmp_path_factory.mktemp("models")
+    onnx_fixtures.delight_model(folder)
+    onnx_fixtures.svbsdf_model(folder)
+    return folder
+
+
+@pytest.fixture(scope="module")
+def mixed_inputs(tmp_path_factory):
+    """Two good 64x64 scans, a truncated PNG and a text file renamed .png, in one folder."""
+    folder = tmp_path_factory.mktemp("scans")
+    good = _scan(folder / "denim.png", 1)
+    _scan(folder / "sub" / "felt.png", 2)
+    (folder / "truncated.png").write_bytes(good.read_bytes()[:200])
+    (folder / "notes.png").write_text("a text file, not a scan\n")
+    return folder
+
+
+EXPECTED = {"denim": ("done", None), "felt": ("done", None), "notes": ("failed", "InputError"),
+            "truncated": ("failed", "InputError")}
+
+
+def _entries(library_dir: Path) -> dict:
+    doc = json.loads((library_dir / "library.json").read_text(encoding="utf-8"))
+    _validate(doc)
+    return {a["name"]: a for a in doc["assets"]}
+
+
+def _same_library(a: dict, b: dict) -> None:
+    # what must not depend on where the tasks ran; timings, workers and attempts may
+    fields = ("source", "content_hash", "key", "error_type", "error", "paths")
+    assert sorted(a) == sorted(b)
+    for name in a:
+        assert {f: a[name][f] for f in fields} == {f: b[name][f] for f in fields}, name
+
+
+def _assert_library_usda_composes(library_dir: Path, names) -> None:
+    from pxr import Sdf, Usd, UsdShade
+
+    layer = Sdf.Layer.FindOrOpen(str(library_dir / "library.usda"))
+    layer.Reload()  # a later batch rewrote the file this process may have open
+    stage = Usd.Stage.Open(layer)
+    prims = stage.GetDefaultPrim().GetChildren()
+    assert sorted(p.GetName() for p in prims) == sorted(names)
+    for prim in prims:
+        materials = [p for p in Usd.PrimRange(prim) if p.IsA(UsdShade.Material)]
+        assert materials, f"{prim.GetPath()}: the referenced asset did not compose"
+        thumb = prim.GetAssetInfo()["thumbnail"].path
+        assert (library_dir / thumb).is_file()
+    assert not stage.GetCompositionErrors()
+
+
+def test_local_cluster_batch_records_good_and_bad_inputs_and_a_rerun_skips(tmp_path, mixed_inputs, models_dir):
+    lib = tmp_path / "lib"
+    summary = library.batch([mixed_inputs], lib, workers=1, threads_per_worker=1, models_dir=models_dir,
+                            progress=False)
+    got = {r.name: (r.status, r.error_type) for r in summary.results}
+    assert got == EXPECTED
+    assert summary.exit_code == 1 and summary.counts == {"done": 2, "failed": 2, "skipped": 0, "pending": 0}
+    entries = _entries(lib)
+    assert "text" in entries["notes"]["error"] and "truncated" in entries["truncated"]["error"]
+    assert entries["denim"]["models"]["svbsdf"]["version"] == "0.0.0-fixture"
+    assert entries["denim"]["timings"]["task"] > 0
+    _assert_library_usda_composes(lib, ["denim", "felt"])
+    stamps = {n: (lib / n / library.STAMP_NAME).stat().st_mtime_ns for n in ("denim", "felt")}
+
+    again = library.batch([mixed_inputs], lib, workers=1, models_dir=models_dir, progress=False)
+    assert {r.name: r.status for r in again.results} == {
+        "denim": "skipped", "felt": "skipped", "notes": "failed", "truncated": "failed"}
+    assert {n: (lib / n / library.STAMP_NAME).stat().st_mtime_ns for n in stamps} == stamps  # not reconverted
+    _same_library(entries, _entries(lib))
+    assert not (lib / library.STAGING_DIR).exists()
+
+    # a changed option is a different job: the good scans are converted again
+    third = library.batch([mixed_inputs / "denim.png"], lib, models_dir=models_dir, max_texture=32, progress=False)
+    assert [(r.name, r.status) for r in third.results] == [("denim", "done")]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _start(cmd, log: Path, env=None) -> subprocess.Popen:
+    # own process group, so teardown reaches a nanny's worker child too
+    return subprocess.Popen(cmd, stdout=log.open("wb"), stderr=subprocess.STDOUT, env=env, start_new_session=True)
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=15)
+
+
+@pytest.fixture(scope="module")
+def scheduler(tmp_path_factory):
+    """A `dask scheduler` process on 127.0.0.1 at a free port, without dashboard."""
+    logs = tmp_path_factory.mktemp("dask")
+    port = _free_port()
+    proc = _start(["dask", "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+                  logs / "scheduler.log")
+    address = f"tcp://127.0.0.1:{port}"
+    deadline = time.monotonic() + 30
+    while True:
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=1).close()
+            break
+        except OSError:
+            if proc.poll() is not None or time.monotonic() > deadline:
+                _stop(proc)
+                pytest.fail(f"dask scheduler did not start: {(logs / 'scheduler.log').read_text()[-2000:]}")
+            time.sleep(0.2)
+    yield address
+    _stop(proc)
+
+
+@pytest.fixture
+def worker_factory(scheduler, tmp_path):
+    """Start `dask worker` processes (one single-threaded worker under a nanny) against `scheduler`."""
+    started = []
+
+    def start(extra_env=None):
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]),
+                   **(extra_env or {}))
+        proc = _start(["dask", "worker", scheduler, "--host", "127.0.0.1", "--nworkers", "1", "--nthreads", "1",
+                       "--no-dashboard", "--local-directory", str(tmp_path / "dask-worker"), "--death-timeout", "60"],
+                      tmp_path / f"worker{len(started)}.log", env=env)
+        started.append(proc)
+        from distributed import Client
+
+        with Client(scheduler, timeout="20s") as client:
+            client.wait_for_workers(len(started), timeout=60)
+        return proc
+
+    yield start
+    for proc in started:
+        _stop(proc)
+    from distributed import Client
+
+    with Client(scheduler, timeout="20s") as client:  # the next test starts from a scheduler without workers
+        deadline = time.monotonic() + 30
+        while client.scheduler_info()["workers"] and time.monotonic() < deadline:
+            time.sleep(0.2)
+
+
+def test_external_scheduler_and_worker_build_the_same_library(tmp_path, mixed_inputs, models_dir, scheduler,
+                                                              worker_factory):
+    worker_factory()
+    local = tmp_path / "local"
+    library.batch([mixed_inputs], local, workers=1, models_dir=models_dir, progress=False)
+    remote = tmp_path / "remote"
+    summary = library.batch([str(mixed_inputs / "**" / "*.png")], remote, scheduler=scheduler,
+                            models_dir=models_dir, progress=False)
+    assert summary.scheduler == scheduler and summary.workers == 1
+    assert {r.name: (r.status, r.error_type) for r in summary.results} == EXPECTED, summary.results
+    _same_library(_entries(local), _entries(remote))
+    _assert_library_usda_composes(remote, ["denim", "felt"])
+
+
+def test_worker_killed_mid_task_loses_nothing(tmp_path, mixed_inputs, models_dir, scheduler, worker_factory):
+    from distributed import Client
+
+    worker_factory({library.TASK_DELAY_ENV: "2"})
+    lib = tmp_path / "lib"
+    inputs = [mixed_inputs / "denim.png", mixed_inputs / "sub" / "felt.png"]
+    outcome = {}
+    runner = threading.Thread(target=lambda: outcome.update(summary=library.batch(
+        inputs, lib, scheduler=scheduler, models_dir=models_dir, progress=False)), daemon=True)
+    runner.start()
+    deadline = time.monotonic() + 60
+    while not any((lib / library.STAGING_DIR).glob("*")):  # a task is inside its deliberate delay
+        assert time.monotonic() < deadline and runner.is_alive(), "no task started"
+        time.sleep(0.05)
+    with Client(scheduler, timeout="20s") as client:
+        pids = client.run(os.getpid)
+    assert len(pids) == 1
+    os.kill(next(iter(pids.values())), signal.SIGKILL)  # the worker process, not its nanny: it comes back
+    assert not (lib / "denim").exists() and not (lib / "felt").exists()  # a killed task leaves nothing finished
+    runner.join(timeout=120)
+    assert not runner.is_alive(), "the batch did not finish after the worker was killed"
+    summary = outcome["summary"]
+    assert {r.name: r.status for r in summary.results} == {"denim": "done", "felt": "done"}
+    assert all(library.read_stamp(lib / n)["key"] == r.key for n, r in zip(("denim", "felt"), summary.results))
+    assert not (lib / library.STAGING_DIR).exists()
+    _assert_library_usda_composes(lib, ["denim", "felt"])

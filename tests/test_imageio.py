@@ -252,13 +252,17 @@ def test_missing_folder_and_empty_file(tmp_path):
         imageio.read_image(tmp_path / "empty.png")
 
 
-@pytest.mark.parametrize("suffix", ["tif", "png"])
-def test_truncated_file(tmp_path, rgb, suffix):
+@pytest.mark.parametrize("suffix", ["tif", "png", "jpg", "exr"])
+@pytest.mark.parametrize("keep", [0.5, 0.99])
+def test_truncated_file(tmp_path, suffix, keep):
     path = tmp_path / f"cut.{suffix}"
     big = np.random.default_rng(5).random((64, 64, 3)).astype(np.float32)  # noise: compresses poorly
-    (imageio.write_png if suffix == "png" else imageio.write_tiff)(path, big, bits=8)
+    if suffix == "exr":
+        imageio.write_exr(path, {"RGB": big})
+    else:
+        {"tif": imageio.write_tiff, "png": imageio.write_png, "jpg": imageio.write_jpeg}[suffix](path, big)
     data = path.read_bytes()
-    path.write_bytes(data[: len(data) // 2])
+    path.write_bytes(data[: int(len(data) * keep)])
     with pytest.raises(InputError, match="truncated"):
         imageio.read_image(path)
 
@@ -281,18 +285,17 @@ def test_text_file_renamed_tif(tmp_path):
         imageio.read_image(path)
 
 
-def test_wrong_extension(tmp_path, rgb):
+def test_wrong_extension_is_read_by_content(tmp_path, rgb):
+    # OpenImageIO falls back to the reader that recognises the content: a PNG named .jpg/.tif is read as PNG,
+    # losslessly, and ImageData.format says what it really was.
     png = tmp_path / "a.png"
-    imageio.write_png(png, rgb)
-    mislabelled = tmp_path / "a.jpg"
-    mislabelled.write_bytes(png.read_bytes())
-    # OpenImageIO reads by content where it can; either it reads or the message names both formats.
-    try:
+    imageio.write_png(png, rgb, bits=16)
+    for suffix in ("jpg", "tif"):
+        mislabelled = tmp_path / f"a.{suffix}"
+        mislabelled.write_bytes(png.read_bytes())
         data = imageio.read_image(mislabelled)
-    except InputError as exc:
-        assert "extension says JPEG but the content is PNG" in str(exc)
-    else:
         assert data.format == "png"
+        assert_close(data.pixels, rgb, "uint16")
 
 
 def test_garbage_bytes(tmp_path):

@@ -34,7 +34,7 @@ def net():
     return fn
 
 
-def smooth_image(rng, shape, sigma=6.0):
+def smooth_image(rng, shape, sigma=12.0):
     """Seeded low-pass noise: a natural-looking image whose own gradients are small and even."""
     from scipy.ndimage import gaussian_filter
 

@@ -88,10 +88,10 @@ SENSOR_RULES = [  # first match wins: (maker regex, model regex, sensor, basis)
     (r"^Hewlett-Packard$", r"^ScanJet G40\d0$", "CCD", "HP specification: CCD sensor"),
 ]
 STATUS_RANK = {"complete": 0, "good": 1, "basic": 2, "minimal": 3, "untested": 4, "unsupported": 5}
-_MAX_PPI = [re.compile(r"up to (\d{3,5}) ?dpi", re.I), re.compile(r"from \d+ to (\d{3,5}) ?dpi", re.I)]
+_MAX_PPI = [re.compile(r"up to (\d{3,5}) ?dpi", re.IGNORECASE), re.compile(r"from \d+ to (\d{3,5}) ?dpi", re.IGNORECASE)]
 
 # A bare word (group 4) is a typo in a .desc (avision.desc: `"..." ASIC 7`, a stray `"`); skip them.
-_TOKEN = re.compile(r'\s*(?:(;[^\n]*)|(:[A-Za-z0-9_-]+)|"((?:[^"\\]|\\.)*)"|([^\s";:]+|\S))', re.S)
+_TOKEN = re.compile(r'\s*(?:(;[^\n]*)|(:[A-Za-z0-9_-]+)|"((?:[^"\\]|\\.)*)"|([^\s";:]+|\S))', re.DOTALL)
 
 
 def parse_desc(text: str) -> list[tuple[str, list]]:

@@ -228,7 +228,7 @@ def _check_not_cmyk(path: Path, spec) -> None:
                          "gives wrong colours); convert the file to RGB in a colour-managed tool first")
 
 
-def _select_channels(px: np.ndarray, names: tuple, alpha: int, mode: str, path: Path) -> tuple[np.ndarray, tuple]:
+def _select_channels(px: np.ndarray, names: tuple, alpha: int, mode: str) -> tuple[np.ndarray, tuple]:
     """Reshape stored channels into the requested layout (see :func:`read_image`)."""
     nch = px.shape[2]
     if mode == "any":
@@ -316,7 +316,10 @@ def read_image(path, *, channels: str = "rgb", max_pixels: int = DEFAULT_MAX_PIX
         bit_depth, dtype = _DTYPES[fmt]
         px = inp.read_image(oiio.FLOAT)
         if px is None or inp.has_error:
-            raise _open_failure(p, inp.geterror() or oiio.geterror())
+            # The header was fine, so the pixel data is short or damaged; decoders cannot tell which reliably.
+            message = (inp.geterror() or oiio.geterror() or "decoder error").strip()
+            raise InputError(f"{p}: the pixel data is truncated or corrupt (copy the file again from its "
+                             f"source): {message}")
         file_format = inp.format_name()
         head = _sniff(p)[1]
         names = tuple(spec.channelnames)
@@ -335,7 +338,7 @@ def read_image(path, *, channels: str = "rgb", max_pixels: int = DEFAULT_MAX_PIX
             count = int(bad.any(axis=2).sum())
             raise InputError(f"{p}: {count} pixel(s) are NaN or infinite; fix the render or export that made this "
                              "file (usdmat needs finite values)")
-    px, names_out = _select_channels(px, names, alpha, channels, p)
+    px, names_out = _select_channels(px, names, alpha, channels)
     px = np.ascontiguousarray(px, dtype=np.float32)
     px.setflags(write=False)
     if palette:

@@ -190,8 +190,8 @@ def convert(path_or_scan, out_dir, *, name=None, ppi=None, illumination="auto", 
 
     # fail fast on a broken installation: check the models before reading a large scan
     t0 = time.perf_counter()
-    svbsdf_model = load("svbsdf")
     delight_model = load("delight") if illumination == "directional" else None
+    svbsdf_model = load("svbsdf")
     timings["models"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -245,7 +245,9 @@ def convert(path_or_scan, out_dir, *, name=None, ppi=None, illumination="auto", 
         "scan": scan_record,
         "runtime": {"threads": threads, "providers": choose_providers(), "tile": tile, "coarse": bool(coarse)},
     }
-    provenance = {"scan": scan_record, "illumination": decision,
+    # the keys UsdmatCaptureAPI records (usdmat.export.usd); the full scan record goes to report.json via `extra`
+    provenance = {"source": source, "device": scan_record["device"], "illumination": decision["illumination"],
+                  "ppi": scan_record["ppi"],
                   "models": {k: {"version": v["version"], "sha256": v["sha256"]} for k, v in models.items()}}
 
     out_dir = Path(out_dir).expanduser().resolve()
@@ -266,10 +268,26 @@ def convert(path_or_scan, out_dir, *, name=None, ppi=None, illumination="auto", 
     timings["export"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_total
     _notify(progress, "export", 1, 1)
-    # report.json already holds the pipeline stages through `extra`; the in-memory report gets the whole picture
-    for key, value in timings.items():
-        report.timings.setdefault(key, value)
-    report.extra.setdefault("timings", {}).update({"export": timings["export"], "total": timings["total"]})
-    for kind, record in models.items():
-        report.models.setdefault(kind, record)
-    return report
+    return _final_report(report, timings)
+
+
+def _final_report(report, timings: dict):
+    """The export's report with the whole run's timings, rewritten atomically as report.json.
+
+    The exporter's own steps become "export.<step>"; "export" and "total" are the pipeline's wall times. The
+    folder is complete before this; if the rewrite fails, the exporter's report.json stays (it is valid).
+    """
+    from dataclasses import replace as dc_replace
+
+    from usdmat import imageio
+    from usdmat.export.report import REPORT_FILE
+
+    merged = dict(timings)
+    merged.update({f"export.{k}": v for k, v in report.timings.items() if k != "total"})
+    extra = dict(report.extra)
+    extra["timings"] = dict(merged)
+    final = dc_replace(report, timings=merged, extra=extra)
+    path = Path(final.asset_dir) / REPORT_FILE
+    with imageio.atomic_file(path) as tmp:
+        tmp.write_text(final.dumps(), encoding="utf-8")
+    return final

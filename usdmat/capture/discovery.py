@@ -12,24 +12,25 @@ import errno
 import re
 from dataclasses import dataclass
 
-from usdmat.capture.profiles import ScannerProfile, format_usb_id, lookup, profile_vendor_ids
+from usdmat.capture.profiles import ScannerProfile, format_usb_id, lookup
 from usdmat.errors import ScannerError
 
 __all__ = [
+    "IMAGING_CLASS",
+    "SCANNER_VENDORS",
+    "VENDOR_SPECIFIC_CLASS",
     "DetectedScanner",
     "find_scanners",
     "get_backend",
-    "udev_rule",
     "profile_for_sane_device",
-    "IMAGING_CLASS",
-    "VENDOR_SPECIFIC_CLASS",
-    "SCANNER_VENDORS",
+    "udev_rule",
 ]
 
 IMAGING_CLASS = 0x06  # USB "Still Imaging" (PTP): some scanners, but also cameras and phones
 VENDOR_SPECIFIC_CLASS = 0xFF  # what nearly every flatbed and multifunction scanner interface uses
-# Makers whose vendor-specific USB devices are likely scanners. Vendors that also make phones or many other gadgets
-# (Samsung, Lexmark printers-only lines) are left out: a guess there would be wrong more often than right.
+# Makers whose vendor-specific USB devices are likely scanners. Makers with profiles whose vendor-specific devices are
+# mostly something else (Samsung phones use 0xff for ADB, Dell and Lexmark sell mostly printers) are left out on
+# purpose: a guess there would be wrong more often than right, and their profiled models are recognised anyway.
 SCANNER_VENDORS = {
     0x03F0: "Hewlett-Packard", 0x04A7: "Visioneer", 0x04A9: "Canon", 0x04B8: "Seiko Epson", 0x04F9: "Brother",
     0x055F: "Mustek", 0x05DA: "Microtek", 0x0638: "Avision", 0x06BD: "AGFA", 0x07B3: "Plustek", 0x0924: "Xerox",
@@ -142,14 +143,14 @@ def _interface_classes(device) -> set[int]:
     return classes
 
 
-def _classify(device, known_vendors: frozenset[int]) -> tuple[tuple[ScannerProfile, ...], str] | None:
+def _classify(device) -> tuple[tuple[ScannerProfile, ...], str] | None:
     profiles = lookup(device.idVendor, device.idProduct)
     if profiles:
         return profiles, "profile"
     classes = _interface_classes(device) | {int(device.bDeviceClass)}
     if IMAGING_CLASS in classes:
         return (), "imaging_class"
-    if VENDOR_SPECIFIC_CLASS in classes and (device.idVendor in SCANNER_VENDORS or device.idVendor in known_vendors):
+    if VENDOR_SPECIFIC_CLASS in classes and device.idVendor in SCANNER_VENDORS:
         return (), "vendor_specific"
     return None
 
@@ -199,7 +200,6 @@ def find_scanners(backend=None, *, require: bool = False, check_access: bool = T
     import usb.core
 
     backend = get_backend() if backend is None else backend
-    known_vendors = profile_vendor_ids()
     try:
         devices = list(usb.core.find(find_all=True, backend=backend))
     except usb.core.USBError as exc:
@@ -210,7 +210,7 @@ def find_scanners(backend=None, *, require: bool = False, check_access: bool = T
     found: list[DetectedScanner] = []
     denied: list[tuple[int, int, str]] = []
     for device in devices:
-        hit = _classify(device, known_vendors)
+        hit = _classify(device)
         if hit is None:
             continue
         profiles, match = hit

@@ -11,22 +11,21 @@ from __future__ import annotations
 import functools
 import json
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from importlib import resources
 from pathlib import Path
 from types import MappingProxyType
-from typing import Mapping
 
 from usdmat.errors import ConfigError, InputError
 
 __all__ = [
-    "ScannerProfile",
     "ILLUMINATION_TO_SCAN",
+    "ScannerProfile",
+    "format_usb_id",
     "load_profiles",
     "lookup",
     "parse_usb_id",
-    "format_usb_id",
-    "profile_vendor_ids",
 ]
 
 #: Profile illumination -> `Scan.illumination`: one light strip gives directional shading; two lamps cancel it.
@@ -106,7 +105,7 @@ class ScannerProfile:
         return ILLUMINATION_TO_SCAN[self.illumination]
 
     @classmethod
-    def from_dict(cls, data: Mapping) -> "ScannerProfile":
+    def from_dict(cls, data: Mapping) -> ScannerProfile:
         """Build from one entry of the JSON file (hex string IDs)."""
         missing = [key for key in _REQUIRED if key not in data]
         if missing:
@@ -186,8 +185,3 @@ def lookup(vendor_id: int, product_id: int, *, profiles: tuple[ScannerProfile, .
     what matters here (backend, illumination) in the shipped data, and the first is the best-supported one.
     """
     return _index(load_profiles() if profiles is None else tuple(profiles)).get((int(vendor_id), int(product_id)), ())
-
-
-def profile_vendor_ids(profiles: tuple[ScannerProfile, ...] | None = None) -> frozenset[int]:
-    """USB vendor IDs that make at least one profiled scanner."""
-    return frozenset(vid for vid, _ in _index(load_profiles() if profiles is None else tuple(profiles)))

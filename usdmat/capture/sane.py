@@ -16,14 +16,22 @@ import shutil
 import subprocess
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 from usdmat.capture.profiles import ScannerProfile
 from usdmat.errors import InputError, ScannerError
 
-__all__ = ["acquire", "scanimage_path", "scanimage_version", "sidecar_path", "read_sidecar", "device_record",
-           "MODES", "DEFAULT_TIMEOUT"]
+__all__ = [
+    "DEFAULT_TIMEOUT",
+    "MODES",
+    "acquire",
+    "device_record",
+    "read_sidecar",
+    "scanimage_path",
+    "scanimage_version",
+    "sidecar_path",
+]
 
 #: usdmat mode -> the SANE option value nearly every backend uses (SANE_VALUE_SCAN_MODE_*).
 MODES = {"color": "Color", "gray": "Gray", "lineart": "Lineart"}
@@ -267,7 +275,7 @@ def acquire(out_path: str | Path, *, device: str | None = None, ppi: int = 600, 
             "requested": {"ppi": ppi, "mode": mode, "depth": depth, "options": options},
             "device": device_record(device, profile, version),
             "scanimage": {"path": exe, "version": version, "arguments": command[1:], "stderr": stderr[-2000:]},
-            "acquired_at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+            "acquired_at": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
             "duration_s": round(time.monotonic() - started, 3),
         }
         fd, side_tmp = temp(".json")

@@ -8,7 +8,7 @@ import numpy as np
 
 from usdmat.errors import InputError
 
-__all__ = ["Scan", "read_scan", "ILLUMINATIONS"]
+__all__ = ["ILLUMINATIONS", "Scan", "read_scan"]
 
 #: "directional": one LED strip (CIS/most CCD scans); "diffuse": dual-lamp, already albedo-like; "unknown": decide later.
 ILLUMINATIONS = ("directional", "diffuse", "unknown")

@@ -113,8 +113,7 @@ def _summary(console, report) -> None:
         table.add_row("illumination", f"{ill['illumination']} — {ill['reason']}")
     coarse = extra.get("delight", {}).get("coarse")
     if coarse:
-        table.add_row("coarse pass", ("1/%d, " % coarse["factor"] if coarse.get("used") else "off, ")
-                      + coarse.get("reason", ""))
+        table.add_row("coarse pass", ("on: " if coarse.get("used") else "off: ") + coarse.get("reason", ""))
     for kind, record in (extra.get("models") or {}).items():
         table.add_row(f"model {kind}", f"{record.get('version')} ({str(record.get('sha256', ''))[:12]})")
     timings = extra.get("timings", {})

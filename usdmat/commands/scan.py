@@ -104,9 +104,9 @@ def _convert(args, tiff: Path, sidecar: dict, folder: Path, name: str):
     # Scan.device is the contract for "which scanner": convert records it in the provenance and reads its
     # illumination for --illumination auto. Scan.illumination stays "unknown" so the profile (not a guess) decides.
     scan = replace(scan, device=sidecar["device"], metadata={**scan.metadata, "acquisition": acquisition})
-    options = dict(name=name, illumination=args.illumination, profile=args.profile, shading=args.shading,
-                   geometry=args.geometry, max_texture=args.max_texture, exr=args.exr, threads=args.threads,
-                   models_dir=args.models)
+    options = {"name": name, "illumination": args.illumination, "profile": args.profile, "shading": args.shading,
+               "geometry": args.geometry, "max_texture": args.max_texture, "exr": args.exr, "threads": args.threads,
+               "models_dir": args.models}
     if args.quiet or args.json:
         return convert(scan, folder, **options)
     from rich.console import Console

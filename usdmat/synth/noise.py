@@ -229,13 +229,16 @@ def splat_fibres(
     return cov_b.astype(np.float32), fibre_value.astype(np.float32)
 
 
-def sample_bilinear(image: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+def sample_bilinear(image: np.ndarray, rows: np.ndarray, cols: np.ndarray, lut: np.ndarray | None = None) -> np.ndarray:
     """Bilinear lookup with mirror-reflecting borders.
 
     Parameters
     ----------
     image : (h, w) or (h, w, C) array (any dtype; computed in float32)
     rows, cols : (H, W) float arrays, source pixel-centre coordinates
+    lut : (256,) float32 or None
+        For uint8 images: a per-code lookup (e.g. sRGB decoding) applied to each corner *before* interpolating,
+        so the blend happens in the lookup's (linear) space.
 
     Returns
     -------
@@ -256,9 +259,12 @@ def sample_bilinear(image: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np
     ca, cb = reflect(c0, w), reflect(c0 + 1, w)
     if image.ndim == 3:
         fr, fc = fr[..., None], fc[..., None]
-    img = image
-    top = img[ra, ca].astype(np.float32) * (1 - fc) + img[ra, cb].astype(np.float32) * fc
-    bottom = img[rb, ca].astype(np.float32) * (1 - fc) + img[rb, cb].astype(np.float32) * fc
+    def get(r, c):
+        px = image[r, c]
+        return lut[px] if lut is not None else px.astype(np.float32)
+
+    top = get(ra, ca) * (1 - fc) + get(ra, cb) * fc
+    bottom = get(rb, ca) * (1 - fc) + get(rb, cb) * fc
     return (top * (1 - fr) + bottom * fr).astype(np.float32)
 
 

@@ -31,6 +31,7 @@ __all__ = [
 ]
 
 TASKS = ("delight", "svbsdf")
+_RUN_CONTROL = ("steps", "max_minutes", "threads", "checkpoint_every", "log_every", "val_every")
 
 
 @dataclass(frozen=True)
@@ -148,8 +149,15 @@ class TrainConfig:
         return d
 
     def digest(self) -> str:
-        """Short hash of the recipe (not of `source`), stored in checkpoints to refuse a mismatched resume."""
-        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()[:16]
+        """Short hash of the recipe, stored in checkpoints to refuse a mismatched resume.
+
+        Run-control keys (steps, time budget, threads, logging and checkpoint intervals) are left out, so a run
+        can be resumed for more steps or with another budget.
+        """
+        d = self.to_dict()
+        for key in _RUN_CONTROL:
+            d["train"].pop(key, None)
+        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
     def override(self, **sections: dict) -> "TrainConfig":
         """A copy with keys of some tables changed, e.g. ``cfg.override(train={"steps": 10})``; validated again."""

@@ -42,7 +42,7 @@ import numpy as np
 from usdmat.errors import ConfigError, InputError
 
 __all__ = ["Bank", "build_bank", "load_or_build_bank", "BankSampler", "pack_sample", "read_real_folder",
-           "IMAGE_KEYS", "MAP_KEYS"]
+           "IMAGE_KEYS", "MAP_KEYS", "channel_stats"]
 
 IMAGE_KEYS = ("directional", "diffuse")
 MAP_KEYS = ("albedo", "normal", "rst", "opacity")
@@ -94,7 +94,7 @@ class Bank:
     def __init__(self, arrays: dict, key: str) -> None:
         self.arrays = arrays
         self.key = key
-        self.stats = {name: _channel_stats(arrays[name]) for name in IMAGE_KEYS if name in arrays}
+        self.stats = {name: channel_stats(arrays[name]) for name in IMAGE_KEYS if name in arrays}
 
     def __len__(self) -> int:
         return int(self.arrays["diffuse"].shape[0])
@@ -119,7 +119,8 @@ class Bank:
         return cls(arrays, key)
 
 
-def _channel_stats(images_u16: np.ndarray) -> tuple[list[float], list[float]]:
+def channel_stats(images_u16: np.ndarray) -> tuple[list[float], list[float]]:
+    """Per-channel mean and std of (N, H, W, 3) uint16 images as [0, 1] values (std floored at 1e-3)."""
     # Chunked float64 sums: the bank is ~10^9 values and float32 accumulation would drift.
     n = images_u16.shape[0]
     s = np.zeros(3)

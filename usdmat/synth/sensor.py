@@ -1,0 +1,128 @@
+"""The line sensor and file encoding: what turns calibrated radiance into the pixels a scanner writes.
+
+Order, as in the device: optics and integration blur (on radiance) -> exposure and white-balance gains (calibration
+error) -> per-element gain (the residual fixed pattern of the line sensor, streaks along the scan direction) ->
+shot + read noise -> clipping at the white level -> sRGB encoding -> 8/16-bit quantisation -> optional JPEG.
+
+What I_d shares with I_l (same sheet, same scanner, same session): blur, gains, per-element gain pattern, bit depth.
+What differs: the noise realisation (two captures), its level (the dual lamp gives ``dual_lamp_light_factor`` times
+the light, so relative shot noise is lower by its square root and read noise by the factor), and JPEG (only I_l may
+be JPEG; the target I_d is stored losslessly).
+"""
+
+from __future__ import annotations
+
+import io
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from usdmat.color import linear_to_srgb
+from usdmat.synth.config import SensorConfig
+from usdmat.synth.noise import blur, log_uniform, uniform
+
+__all__ = ["SensorDraw", "draw_sensor", "apply_sensor", "encode_only", "jpeg_roundtrip"]
+
+
+@dataclass(frozen=True)
+class SensorDraw:
+    """One scanner's sensor settings for one scan (shared by I_l and I_d).
+
+    Attributes
+    ----------
+    exposure : float, gain on the calibrated radiance
+    white_balance : (3,) tuple, per-channel gains
+    photons_at_white : float, photo-electrons at the white level
+    read_noise : float, sigma as a fraction of white
+    column_gain_sigma : float, sigma of the per-element gain
+    blur_along, blur_across : float, Gaussian sigma (pixels) along and across the scan direction
+    scan_axis : {"y", "x"}, image axis the carriage moves along (per-element streaks run along it)
+    bits : {8, 16}
+    jpeg_quality : int or None
+    """
+
+    exposure: float
+    white_balance: tuple
+    photons_at_white: float
+    read_noise: float
+    column_gain_sigma: float
+    blur_along: float
+    blur_across: float
+    scan_axis: str
+    bits: int
+    jpeg_quality: int | None
+
+    def to_dict(self) -> dict:
+        return asdict(self) | {"white_balance": list(self.white_balance)}
+
+
+def draw_sensor(rng: np.random.Generator, cfg: SensorConfig, *, scan_axis: str = "y") -> SensorDraw:
+    """Draw one scan's sensor settings from `SensorConfig`."""
+    wb = tuple(float(x) for x in 1.0 + rng.uniform(-cfg.white_balance, cfg.white_balance, 3))
+    bits_options, probs = zip(*cfg.bits_probabilities)
+    p = np.asarray(probs, np.float64)
+    bits = int(bits_options[int(rng.choice(len(bits_options), p=p / p.sum()))])
+    jpeg = int(rng.integers(cfg.jpeg_quality[0], cfg.jpeg_quality[1] + 1)) if (
+        rng.random() < cfg.jpeg_probability) else None
+    return SensorDraw(
+        exposure=uniform(rng, cfg.exposure),
+        white_balance=wb,
+        photons_at_white=log_uniform(rng, cfg.photons_at_white),
+        read_noise=uniform(rng, cfg.read_noise),
+        column_gain_sigma=uniform(rng, cfg.column_gain_sigma),
+        blur_along=uniform(rng, cfg.blur_sigma_px),
+        blur_across=uniform(rng, cfg.blur_sigma_px),
+        scan_axis=scan_axis,
+        bits=bits,
+        jpeg_quality=jpeg if bits == 8 else None,
+    )
+
+
+def jpeg_roundtrip(encoded_u8: np.ndarray, quality: int) -> np.ndarray:
+    """Compress and decompress an (H, W, 3) uint8 image in memory with Pillow (4:2:0); returns uint8."""
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(encoded_u8, "RGB").save(buf, format="JPEG", quality=int(quality))
+    buf.seek(0)
+    with Image.open(buf) as im:
+        return np.asarray(im.convert("RGB"), dtype=np.uint8)
+
+
+def encode_only(linear: np.ndarray) -> np.ndarray:
+    """Sensor switched off: clip to [0, 1] and sRGB-encode; (H, W, 3) float32."""
+    return linear_to_srgb(np.clip(linear, 0.0, 1.0))
+
+
+def apply_sensor(linear: np.ndarray, draw: SensorDraw, rng: np.random.Generator, *, element_gain: np.ndarray,
+                 light_factor: float = 1.0, allow_jpeg: bool = True) -> np.ndarray:
+    """Apply one capture's sensor model.
+
+    Parameters
+    ----------
+    linear : (H, W, 3) float32, calibrated radiance (white = 1)
+    draw : SensorDraw
+    rng : Generator for this capture's noise
+    element_gain : (n,) float32, per-sensor-element gain along the strip (shared by both captures)
+    light_factor : float, light collected relative to I_l (noise scales down with it)
+    allow_jpeg : bool, False for I_d
+
+    Returns
+    -------
+    (H, W, 3) float32, sRGB-encoded, quantised to ``draw.bits``, in [0, 1]
+    """
+    rows_sigma, cols_sigma = ((draw.blur_along, draw.blur_across) if draw.scan_axis == "y"
+                              else (draw.blur_across, draw.blur_along))
+    x = blur(linear, rows_sigma, cols_sigma)
+    gains = np.float32(draw.exposure) * np.asarray(draw.white_balance, np.float32)
+    eg = element_gain[None, :, None] if draw.scan_axis == "y" else element_gain[:, None, None]
+    x = x * gains * eg
+    lf = np.float32(light_factor)
+    var = np.maximum(x, 0.0) / np.float32(draw.photons_at_white * lf) + np.float32(draw.read_noise / lf) ** 2
+    x = x + np.sqrt(var) * rng.standard_normal(x.shape, dtype=np.float32)
+    enc = linear_to_srgb(np.clip(x, 0.0, 1.0))
+    levels = np.float32(2 ** draw.bits - 1)
+    codes = np.round(enc * levels)
+    if allow_jpeg and draw.jpeg_quality is not None and draw.bits == 8:
+        codes = jpeg_roundtrip(codes.astype(np.uint8), draw.jpeg_quality).astype(np.float32)
+    return (codes / levels).astype(np.float32)
