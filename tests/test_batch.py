@@ -349,13 +349,19 @@ def _stop(proc: subprocess.Popen) -> None:
             proc.wait(timeout=15)
 
 
+def _env(extra=None) -> dict:
+    # the scheduler unpickles task graphs and the workers run them: both import usdmat from this checkout
+    path = os.pathsep.join(p for p in (str(REPO), os.environ.get("PYTHONPATH")) if p)
+    return dict(os.environ, PYTHONPATH=path, **(extra or {}))
+
+
 @pytest.fixture(scope="module")
 def scheduler(tmp_path_factory):
     """A `dask scheduler` process on 127.0.0.1 at a free port, without dashboard."""
     logs = tmp_path_factory.mktemp("dask")
     port = _free_port()
     proc = _start(["dask", "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
-                  logs / "scheduler.log")
+                  logs / "scheduler.log", env=_env())
     address = f"tcp://127.0.0.1:{port}"
     deadline = time.monotonic() + 30
     while True:
@@ -377,8 +383,7 @@ def worker_factory(scheduler, tmp_path):
     started = []
 
     def start(extra_env=None):
-        env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]),
-                   **(extra_env or {}))
+        env = _env(extra_env)
         proc = _start(["dask", "worker", scheduler, "--host", "127.0.0.1", "--nworkers", "1", "--nthreads", "1",
                        "--no-dashboard", "--local-directory", str(tmp_path / "dask-worker"), "--death-timeout", "60"],
                       tmp_path / f"worker{len(started)}.log", env=env)
@@ -409,7 +414,7 @@ def test_external_scheduler_and_worker_build_the_same_library(tmp_path, mixed_in
     summary = library.batch([str(mixed_inputs / "**" / "*.png")], remote, scheduler=scheduler,
                             models_dir=models_dir, progress=False)
     assert summary.scheduler == scheduler and summary.workers == 1
-    assert {r.name: (r.status, r.error_type) for r in summary.results} == EXPECTED, summary.results
+    assert {r.name: (r.status, r.error_type) for r in summary.results} == EXPECTED, [r.error for r in summary.results]
     _same_library(_entries(local), _entries(remote))
     _assert_library_usda_composes(remote, ["denim", "felt"])
 

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import assert_close
+
 from usdmat.color import linear_to_srgb
 from usdmat.errors import ConfigError, ExportError, InputError
 from usdmat.material import Svbsdf, normal_from_xy
@@ -238,7 +238,7 @@ def test_capture_provenance(stage, svbsdf):
 
     material = stage.GetPrimAtPath(f"/{NAME}/Looks/{NAME}")
     assert "UsdmatCaptureAPI" in material.GetAppliedSchemas()
-    get = lambda name: material.GetAttribute(f"usdmat:capture:{name}").Get()  # noqa: E731
+    get = lambda name: material.GetAttribute(f"usdmat:capture:{name}").Get()
     assert get("ppi") == pytest.approx(300.0)
     assert get("texelSize") == pytest.approx(svbsdf.texel_size)
     assert get("device") == "Canon LiDE 400"
@@ -510,7 +510,7 @@ def test_exporter_lookup_finds_builtins_and_rejects_unknown_names():
 def test_exporter_plugin_from_entry_points(tmp_path, svbsdf, monkeypatch):
     from importlib.metadata import EntryPoint
 
-    import usdmat.export as export
+    from usdmat import export
 
     class Sidecar:
         name = "sidecar"
@@ -533,7 +533,7 @@ def test_exporter_plugin_from_entry_points(tmp_path, svbsdf, monkeypatch):
 
 
 def _cli(argv, monkeypatch):
-    import usdmat.cli as cli
+    from usdmat import cli
 
     # Only this command: the others belong to other modules and are tested there.
     monkeypatch.setattr(cli, "COMMANDS", {"export": "usdmat.commands.export"})

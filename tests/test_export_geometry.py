@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from conftest import assert_close
+
 from usdmat.errors import InputError
 from usdmat.export import geometry
 

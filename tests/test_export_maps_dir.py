@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from conftest import assert_close
+
 from usdmat import imageio
 from usdmat.color import linear_to_srgb, srgb_to_linear
 from usdmat.errors import InputError
@@ -28,7 +28,8 @@ def test_defaults_for_missing_maps(tmp_path, rgb):
     _write(tmp_path, "wool_albedo.png", rgb)
     s = read_maps_dir(tmp_path)
     assert s.shape == (24, 32) and s.ppi == pytest.approx(300.0, rel=1e-3)
-    assert_close(linear_to_srgb(s.albedo), rgb, "uint8")
+    # Against the stored 8-bit codes: OIIO's sRGB decode and color.linear_to_srgb agree far within half a code.
+    assert_close(linear_to_srgb(s.albedo), np.round(rgb * 255) / 255, "uint8")
     assert_close(s.normal[..., 2], 1.0)
     assert_close(s.roughness, 0.8)
     assert_close(s.specular, 0.0)

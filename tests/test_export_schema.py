@@ -10,7 +10,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-
 from conftest import assert_close
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -54,7 +53,7 @@ def test_schema_registers_in_a_fresh_process():
         "assert p.ApplyAPI(CAPTURE_API) and p.HasAPI(CAPTURE_API)\n"
         "print(p.GetAttribute('usdmat:capture:illumination').Get())\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=False)
     assert out.returncode == 0, out.stderr
     names, fallback = out.stdout.strip().splitlines()
     assert "usdmat:capture:ppi" in names and "usdmat:capture:modelVersions" in names
@@ -75,8 +74,8 @@ def test_example_maps_match_their_generator(tmp_path):
     folder = ROOT / "examples" / "maps"
     assert sum(p.stat().st_size for p in folder.iterdir()) < 400 * 1024
     base = imageio.read_image(folder / f"{module.NAME}_basecolor.png", channels="rgba")
-    assert base.shape == (module.SIZE, module.SIZE) and base.ppi == np.float32(module.PPI) or \
-        abs(base.ppi - module.PPI) < 0.05
+    assert base.shape == (module.SIZE, module.SIZE)
+    assert abs(base.ppi - module.PPI) < 1e-3 * module.PPI
     assert_close(base.pixels[..., :3], linear_to_srgb(maps["albedo"]), "uint8")
     assert_close(base.pixels[..., 3], maps["opacity"], "uint8")
     assert 0.2 < 1 - maps["opacity"].mean() < 0.6, "has holes"

@@ -102,6 +102,10 @@ def test_jpeg_round_trip_within_compression_error(tmp_path):
     data = imageio.read_image(path)
     assert data.dtype == "uint8" and data.ppi == 300.0
     assert float(np.abs(data.pixels - img).mean()) < 2.0 / 255
+    noise = np.random.default_rng(8).random((32, 32, 3))
+    imageio.write_jpeg(tmp_path / "q10.jpg", noise, quality=10)
+    imageio.write_jpeg(tmp_path / "q95.jpg", noise, quality=95)
+    assert (tmp_path / "q10.jpg").stat().st_size < 0.5 * (tmp_path / "q95.jpg").stat().st_size  # quality applies
 
 
 def test_straight_alpha_round_trip_keeps_colour_under_holes(tmp_path, rgb):

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["srgb_to_linear", "linear_to_srgb", "standardise", "destandardise", "luminance"]
+__all__ = ["destandardise", "linear_to_srgb", "luminance", "srgb_to_linear", "standardise"]
 
 _A = 0.055
 _THRESH_ENC = 0.04045

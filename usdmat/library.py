@@ -683,7 +683,10 @@ def _run_on_dask(todo, results, *, library_dir, options, models, models_dir, wor
             per_worker = threads_per_worker or 1
             threads, host_threads = max(1, cores // (n_workers * per_worker)), {}
             cluster = LocalCluster(n_workers=n_workers, threads_per_worker=per_worker, processes=True,
-                                   host="127.0.0.1", dashboard_address=None, silence_logs=logging.ERROR)
+                                   host="127.0.0.1", silence_logs=logging.ERROR,
+                                   # the scheduler's HTTP endpoint always starts: a random local port, not
+                                   # a fixed 8787 that a second batch or another cluster already holds
+                                   dashboard_address="127.0.0.1:0", scheduler_kwargs={"dashboard": False})
             client = Client(cluster)
         by_key: dict[str, Job] = {}
         attempts: dict[str, int] = {}
@@ -747,6 +750,15 @@ def _connect(address: str):
         client.close()
         raise ConfigError(f"the Dask scheduler at {address} has no workers; start some with "
                           f"`dask worker {address}`") from exc
+    # the scheduler unpickles the task graph and the workers run it: both must import usdmat, or every task
+    # fails with Dask's "error during deserialization". exec of a fixed import is the check that needs no usdmat
+    for where, call in (("scheduler", client.run_on_scheduler), ("workers", client.run)):
+        try:
+            call(exec, "import usdmat.library")
+        except ImportError as exc:
+            client.close()
+            raise ConfigError(f"the Dask {where} at {address} cannot import usdmat ({exc}); install usdmat in "
+                              "their Python environment (the same version as here)") from exc
     return client
 
 

@@ -15,22 +15,22 @@ import numpy as np
 from usdmat.errors import InputError
 
 __all__ = [
-    "Svbsdf",
     "F0_DIELECTRIC",
     "IOR",
     "METRES_PER_INCH",
-    "ggx_alpha",
-    "ggx_distribution",
-    "smith_g1",
-    "schlick_fresnel",
+    "Svbsdf",
     "brdf",
     "btdf",
-    "transmitted_albedo",
-    "square_to_disc",
     "disc_to_square",
+    "ggx_alpha",
+    "ggx_distribution",
     "normal_from_xy",
-    "xy_from_normal",
     "normalize",
+    "schlick_fresnel",
+    "smith_g1",
+    "square_to_disc",
+    "transmitted_albedo",
+    "xy_from_normal",
 ]
 
 F0_DIELECTRIC = 0.04  # IOR 1.5: ((1.5 - 1) / (1.5 + 1))^2
@@ -143,7 +143,7 @@ class Svbsdf:
         transmittance: np.ndarray | float = 0.0,
         opacity: np.ndarray | bool = True,
         metadata: dict | None = None,
-    ) -> "Svbsdf":
+    ) -> Svbsdf:
         """Build an Svbsdf filling missing maps with documented defaults.
 
         Defaults: flat normal (0, 0, 1), roughness 0.8, specular 0, transmittance 0, fully opaque.
@@ -173,7 +173,7 @@ class Svbsdf:
             metadata=dict(metadata or {}),
         )
 
-    def replace(self, **changes) -> "Svbsdf":
+    def replace(self, **changes) -> Svbsdf:
         """A copy with some fields changed (validated again)."""
         return replace(self, **changes)
 

@@ -20,8 +20,15 @@ from pathlib import Path
 
 from usdmat.errors import ConfigError, ExportError, InputError, UsdmatError
 
-__all__ = ["export_asset", "ExportOptions", "get_exporter", "available_exporters", "ENTRY_POINT_GROUP",
-           "BUILTIN_EXPORTERS", "DEFAULT_FORMATS"]
+__all__ = [
+    "BUILTIN_EXPORTERS",
+    "DEFAULT_FORMATS",
+    "ENTRY_POINT_GROUP",
+    "ExportOptions",
+    "available_exporters",
+    "export_asset",
+    "get_exporter",
+]
 
 ENTRY_POINT_GROUP = "usdmat.exporters"
 #: name -> "module:Class"; mirrors pyproject.toml's entry points, used when the package metadata is absent.

@@ -16,7 +16,7 @@ import numpy as np
 
 from usdmat.errors import InputError
 
-__all__ = ["PreviewMesh", "SHAPES", "build_preview", "plane", "uv_sphere", "draped_cloth", "fabric_roll", "st_scale"]
+__all__ = ["SHAPES", "PreviewMesh", "build_preview", "draped_cloth", "fabric_roll", "plane", "st_scale", "uv_sphere"]
 
 #: Shapes in the order of the `preview` variant set; the first is the default.
 SHAPES = ("plane", "sphere", "cloth", "roll")

@@ -25,7 +25,7 @@ import numpy as np
 from usdmat.errors import InputError
 from usdmat.material import Svbsdf
 
-__all__ = ["read_maps_dir", "find_maps", "ROLE_SUFFIXES", "IMAGE_EXTENSIONS"]
+__all__ = ["IMAGE_EXTENSIONS", "ROLE_SUFFIXES", "find_maps", "read_maps_dir"]
 
 log = logging.getLogger(__name__)
 

@@ -19,8 +19,15 @@ from pathlib import Path
 from usdmat.errors import ExportError, InputError
 from usdmat.material import IOR
 
-__all__ = ["MtlxExporter", "SHADINGS", "SURFACE_NODEDEFS", "build_document", "validate_document", "document_to_string",
-           "standard_library"]
+__all__ = [
+    "SHADINGS",
+    "SURFACE_NODEDEFS",
+    "MtlxExporter",
+    "build_document",
+    "document_to_string",
+    "standard_library",
+    "validate_document",
+]
 
 SHADINGS = ("openpbr", "standard_surface")
 SURFACE_NODEDEFS = {

@@ -10,7 +10,7 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-__all__ = ["AssetReport", "SCHEMA_ID", "REPORT_FILE"]
+__all__ = ["REPORT_FILE", "SCHEMA_ID", "AssetReport"]
 
 SCHEMA_ID = "usdmat.report/1"
 REPORT_FILE = "report.json"
@@ -83,14 +83,14 @@ class AssetReport:
         return json.dumps(self.to_json(), indent=2, sort_keys=False) + "\n"
 
     @classmethod
-    def from_json(cls, data: dict) -> "AssetReport":
+    def from_json(cls, data: dict) -> AssetReport:
         """Rebuild a report from :meth:`to_json` output (e.g. a parsed report.json)."""
         return cls(name=data["name"], asset_dir=data["asset_dir"], files=dict(data.get("files", {})),
                    timings=dict(data.get("timings", {})), validation=list(data.get("validation", [])),
                    models=dict(data.get("models", {})), extra=dict(data.get("extra", {})))
 
     @classmethod
-    def load(cls, path) -> "AssetReport":
+    def load(cls, path) -> AssetReport:
         """Read a report.json."""
         return cls.from_json(json.loads(Path(path).read_text(encoding="utf-8")))
 

@@ -20,7 +20,7 @@ from usdmat.color import linear_to_srgb
 from usdmat.errors import ExportError, InputError
 from usdmat.material import Svbsdf
 
-__all__ = ["TexturesExporter", "TEXTURE_DIR", "MAP_ROLES", "texture_files", "encode_maps", "limit_resolution"]
+__all__ = ["MAP_ROLES", "TEXTURE_DIR", "TexturesExporter", "encode_maps", "limit_resolution", "texture_files"]
 
 TEXTURE_DIR = "textures"
 #: Roles of the PNG maps, in the order they are written.

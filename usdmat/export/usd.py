@@ -20,8 +20,17 @@ from pathlib import Path
 from usdmat.errors import ExportError
 from usdmat.export.geometry import SHAPES, build_preview, st_scale
 
-__all__ = ["UsdExporter", "CAPTURE_API", "CAPTURE_ATTRIBUTES", "schema_dir", "register_capture_schema",
-           "build_stage", "export_stage", "prim_name", "material_path"]
+__all__ = [
+    "CAPTURE_API",
+    "CAPTURE_ATTRIBUTES",
+    "UsdExporter",
+    "build_stage",
+    "export_stage",
+    "material_path",
+    "prim_name",
+    "register_capture_schema",
+    "schema_dir",
+]
 
 CAPTURE_API = "UsdmatCaptureAPI"
 #: Attribute name -> (Sdf value type name, python type); mirrors schemas/usdmat_capture/generatedSchema.usda.

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from usdmat.errors import ExportError, InputError
 
-__all__ = ["UsdzExporter", "PROFILES"]
+__all__ = ["PROFILES", "UsdzExporter"]
 
 PROFILES = ("arkit", "full")
 

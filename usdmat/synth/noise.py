@@ -23,6 +23,7 @@ __all__ = [
     "sample_bilinear",
     "shift_rows",
     "blur",
+    "blur_wide",
 ]
 
 
@@ -219,12 +220,12 @@ def splat_fibres(
         cov += np.bincount(idx, ww, minlength=h * w)
         val += np.bincount(idx, ww * value[fibre], minlength=h * w)
     sigma = max(width_px / 2.35, 0.5)
-    cov = cov.reshape(h, w)
-    val = val.reshape(h, w)
+    cov = cov.reshape(h, w).astype(np.float32)
+    val = val.reshape(h, w).astype(np.float32)
     # a fibre of width w covers ~w pixels across its length: scale so a lone fibre's centre line reads about 1
     scale = max(width_px, 1.0)
-    cov_b = ndimage.gaussian_filter(cov, sigma, mode="wrap") * scale
-    val_b = ndimage.gaussian_filter(val, sigma, mode="wrap") * scale
+    cov_b = blur(cov, sigma, mode="wrap") * np.float32(scale)
+    val_b = blur(val, sigma, mode="wrap") * np.float32(scale)
     fibre_value = np.where(cov_b > 1e-6, val_b / np.maximum(cov_b, 1e-6), 0.5)
     return cov_b.astype(np.float32), fibre_value.astype(np.float32)
 
@@ -291,4 +292,17 @@ def blur(arr: np.ndarray, sigma_rows: float, sigma_cols: float | None = None, *,
         out = ndimage.gaussian_filter1d(out, sigma_rows, axis=0, mode=mode, truncate=3.0)
     if sigma_cols > 0.05:
         out = ndimage.gaussian_filter1d(out, sigma_cols, axis=1, mode=mode, truncate=3.0)
+    return out.astype(np.float32, copy=False)
+
+
+def blur_wide(arr: np.ndarray, sigma: float) -> np.ndarray:
+    """Approximate Gaussian blur of the first two axes for large sigma: two box passes per axis
+    (box width sqrt(6 sigma² + 1), the same variance), O(1) per pixel whatever sigma; float32."""
+    out = np.asarray(arr, np.float32)
+    if sigma < 2.0:
+        return blur(out, sigma)
+    width = max(int(round(np.sqrt(6.0 * sigma * sigma + 1.0))), 1)
+    for axis in (0, 1):
+        for _ in range(2):
+            out = ndimage.uniform_filter1d(out, width, axis=axis, mode="reflect")
     return out.astype(np.float32, copy=False)

@@ -25,13 +25,13 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from usdmat.material import Svbsdf, specular_lobe
+from usdmat.material import Svbsdf, ggx_alpha, ggx_distribution, schlick_fresnel, smith_g1
 from usdmat.synth.config import ScannerConfig
 from usdmat.synth.layer import hsv_colour
-from usdmat.synth.noise import blur, shift_rows, uniform
+from usdmat.synth.noise import blur_wide, shift_rows, uniform
 
 __all__ = ["Lamp", "Illumination", "Backing", "draw_directional", "draw_dual", "draw_backing", "render",
-           "shadow_visibility"]
+           "shadow_visibility", "specular_toward_sensor"]
 
 
 @dataclass(frozen=True)
@@ -191,6 +191,27 @@ def _geometry(gap: np.ndarray | float, lamp: Lamp):
     return horiz / r, vert / r, fall.astype(np.float32)
 
 
+def specular_toward_sensor(n_plane: np.ndarray, n_z: np.ndarray, l_plane: np.ndarray, l_z: np.ndarray,
+                           n_dot_l: np.ndarray, roughness: np.ndarray, specular: np.ndarray) -> np.ndarray:
+    """`usdmat.material.specular_lobe` specialised to the orthographic sensor, v = (0, 0, 1).
+
+    The light lies in one image axis' plane, so h = normalize(l + v) has two components and every dot product is
+    one multiply-add; built from the same GGX helpers (D, Smith G1, Schlick F), and a test checks it against
+    `specular_lobe` itself. Returns S · F D G / (4 (n·l)(n·v)), zero where n·l or n·v <= 0; (H, W) float32.
+    """
+    hz = l_z + np.float32(1.0)
+    inv = np.float32(1.0) / np.sqrt(l_plane * l_plane + hz * hz)
+    h_plane, h_z = l_plane * inv, hz * inv
+    n_dot_h = n_plane * h_plane + n_z * h_z
+    alpha = ggx_alpha(roughness)
+    d = ggx_distribution(n_dot_h, alpha)
+    g = smith_g1(n_dot_l, alpha) * smith_g1(n_z, alpha)
+    f = schlick_fresnel(h_z)
+    visible = (n_dot_l > 0) & (n_z > 0)
+    spec = specular * f * d * g / np.maximum(np.float32(4.0) * n_dot_l * n_z, np.float32(1e-7))
+    return np.where(visible, spec, np.float32(0.0)).astype(np.float32)
+
+
 def render(material: Svbsdf, height: np.ndarray, illumination: Illumination, backing: Backing, *,
            lid_blur_max_px: float = 12.0) -> np.ndarray:
     """Calibrated linear scan of ``material`` (white Lambertian sheet on the glass = 1.0).
@@ -215,24 +236,25 @@ def render(material: Svbsdf, height: np.ndarray, illumination: Illumination, bac
     gap = np.maximum(-np.asarray(height, np.float32), 0.0)
     ta = material.transmittance[..., None] * a * o3
     passing = (1.0 - o3) + ta  # fraction of light crossing the sheet plane
-    v = np.array([0.0, 0.0, 1.0], np.float32)
     has_spec = illumination.specular_scale > 0 and float(material.specular.max()) > 0
     front = np.zeros(a.shape, np.float32)
     back = np.zeros(a.shape, np.float32)
     lid = np.asarray(backing.albedo, np.float32)
-    lit_backing = bool(lid.max() > 0)
+    # the lid only shows where light can cross the sheet (holes, or T·A > 0)
+    lit_backing = bool(lid.max() > 0) and (not o.all() or float(ta.max()) > 1e-4)
     sheet_gap = float(gap[o].mean()) if o.any() else 0.0
     for lamp in illumination.lamps:
         l_plane, l_z, fall = _geometry(gap, lamp)
         n_plane = n[..., 1] if lamp.axis == "y" else n[..., 0]
-        n_dot_l = np.maximum(n_plane * (l_plane * lamp.side) + n[..., 2] * l_z, 0.0)
+        l_signed = l_plane * np.float32(lamp.side)
+        n_dot_l_raw = n_plane * l_signed + n[..., 2] * l_z
+        n_dot_l = np.maximum(n_dot_l_raw, 0.0)
         e = n_dot_l * shadow_visibility(height, o, texel, lamp) * fall
         reflect = a
         if has_spec:
-            l_vec = np.zeros(a.shape, np.float32)
-            l_vec[..., 1 if lamp.axis == "y" else 0] = l_plane * lamp.side
-            l_vec[..., 2] = l_z
-            fs = specular_lobe(n, material.roughness, material.specular, l_vec, v)
+            fs = specular_toward_sensor(n_plane, n[..., 2], np.broadcast_to(l_signed, gap.shape),
+                                        np.broadcast_to(l_z, gap.shape), n_dot_l_raw, material.roughness,
+                                        material.specular)
             reflect = a + (np.float32(np.pi * illumination.specular_scale) * fs)[..., None]
         front += reflect * e[..., None]
         if lit_backing:
@@ -242,7 +264,7 @@ def render(material: Svbsdf, height: np.ndarray, illumination: Illumination, bac
             _, lz_lid, fall_lid = _geometry(backing.gap_m, lamp)
             e_lid = crossing * np.float32(fall_lid * lz_lid)  # flat lid: n·l = l_z
             spread = min(backing.gap_m / texel, lid_blur_max_px)
-            back += lid * ((1.0 - o3) * e_lid + ta * blur(e_lid, spread))
+            back += lid * ((1.0 - o3) * e_lid + ta * blur_wide(e_lid, spread))
     k = np.float32(1.0 / len(illumination.lamps))
     amb = np.float32(illumination.ambient)
     out = o3 * ((1 - amb) * k * front + amb * a) + (1 - amb) * k * back

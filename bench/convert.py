@@ -1,0 +1,363 @@
+"""Benchmark of `usdmat convert` on a full-resolution scan: a 10 x 10 cm sample at 1200 PPI (4724 x 4724, 16-bit).
+
+It prints figures and never fails on a time (exit 0 unless the conversion itself breaks):
+
+- wall time per stage and the whole conversion, peak RSS of the converting process, megapixels per second;
+- the networks' FLOP count for this image: 2 x the Conv MACs of one tile (ONNX shape inference on the tile shape)
+  x the number of tiles of every pass (fine delight, coarse delight, svbsdf), so tile overlap and padding count;
+- a FLOP floor: those FLOPs divided by the GEMM throughput of onnxruntime measured in the same run (a large MatMul
+  on the same threads), and the ratio of the measured inference time to that floor;
+- onnxruntime against PyTorch eager on the same network and tile: the torch model is built from the ONNX graph's
+  own initializers by a small interpreter (Conv/Relu/MaxPool/Resize/Concat/Split/activations), so both run the
+  identical network; their outputs are compared too.
+
+Models: the shipped `usdmat/models/*.onnx` when both exist, else fixture U-Nets of representative size
+(tests/onnx_fixtures.py: 3 levels, 16-128 channels, ~0.47 M parameters). The scan is generated in a temporary
+folder and deleted afterwards. The conversion runs in a child process so that its peak RSS is its own.
+
+    python bench/convert.py [--size 4724] [--threads 2] [--tile N] [--timeout 900]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+TARGETS = {"peak_rss_gb": 2.5, "floor_ratio": 3.0, "ort_vs_torch": 1.5, "total_s": 180.0}
+
+
+# --------------------------------------------------------------------------- inputs
+
+
+def make_scan(path: Path, size: int, ppi: float) -> None:
+    """A seeded synthetic directional scan: twill-like weave, a wrinkle, a lamp fall-off, sensor noise."""
+    from usdmat import imageio
+    from usdmat.color import linear_to_srgb
+
+    rng = np.random.default_rng(2026)
+    img = np.empty((size, size, 3), np.float32)
+    x = np.arange(size, dtype=np.float32)
+    base = np.array([0.18, 0.25, 0.45], np.float32)
+    for r0 in range(0, size, 512):
+        y = np.arange(r0, min(r0 + 512, size), dtype=np.float32)[:, None]
+        weave = 0.75 + 0.25 * np.sin((x[None, :] + y) * 0.35) * np.sin((x[None, :] - 2 * y) * 0.12)
+        wrinkle = 1.0 - 0.3 * np.exp(-(((x[None, :] - 0.6 * y - size * 0.2) / (size * 0.03)) ** 2))
+        falloff = 0.8 + 0.2 * (x[None, :] / size)
+        shade = (weave * wrinkle * falloff)[..., None]
+        noise = rng.normal(0, 0.01, (*shade.shape[:2], 3)).astype(np.float32)
+        img[r0:r0 + 512] = np.clip(linear_to_srgb(base * shade) + noise, 0, 1)
+    imageio.write_tiff(path, img, bits=16, ppi=ppi)
+
+
+def models_dir(tmp: Path) -> tuple[Path, str]:
+    shipped = ROOT / "usdmat" / "models"
+    if (shipped / "delight.onnx").is_file() and (shipped / "svbsdf.onnx").is_file():
+        return shipped, f"shipped models ({shipped})"
+    sys.path.insert(0, str(ROOT / "tests"))
+    from onnx_fixtures import delight_model, svbsdf_model
+
+    folder = tmp / "models"
+    kwargs = {"base": 16, "depth": 3, "convs": 2}
+    delight_model(folder, seed=1, **kwargs)
+    svbsdf_model(folder, seed=2, **kwargs)
+    return folder, "fixture U-Nets (tests/onnx_fixtures.py, base 16, depth 3, 2 convs/level; no shipped models)"
+
+
+# --------------------------------------------------------------------------- child: the conversion
+
+
+def child(args) -> None:
+    import resource
+
+    import psutil
+
+    from usdmat.pipeline import convert
+
+    proc = psutil.Process()
+    peak = [proc.memory_info().rss]
+    tiles = {}
+
+    def progress(stage, done, total):
+        peak[0] = max(peak[0], proc.memory_info().rss)  # sampled per tile, ru_maxrss below is the true peak
+        tiles[stage] = total
+
+    t0 = time.perf_counter()
+    report = convert(args.scan, args.out, threads=args.threads, models_dir=args.models, tile=args.tile,
+                     progress=progress)
+    wall = time.perf_counter() - t0
+    ru = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # kB on Linux
+    print(json.dumps({"wall": wall, "timings": report.timings, "peak_rss": max(ru, peak[0]), "tiles": tiles,
+                      "ok": report.ok, "extra": report.to_json()["extra"]}))
+
+
+# --------------------------------------------------------------------------- FLOPs and the floor
+
+
+def conv_macs(model_path: Path, tile_shape) -> int:
+    """Multiply-accumulates of every Conv for one (1, 3, th, tw) input, from ONNX shape inference."""
+    import onnx
+    from onnx import numpy_helper, shape_inference
+
+    model = onnx.load(str(model_path))
+    dims = model.graph.input[0].type.tensor_type.shape.dim
+    dims[0].dim_value, dims[2].dim_value, dims[3].dim_value = 1, int(tile_shape[0]), int(tile_shape[1])
+    model = shape_inference.infer_shapes(model)
+    shapes = {v.name: [d.dim_value for d in v.type.tensor_type.shape.dim]
+              for v in list(model.graph.value_info) + list(model.graph.output)}
+    weights = {i.name: numpy_helper.to_array(i).shape for i in model.graph.initializer}
+    macs = 0
+    for node in model.graph.node:
+        if node.op_type not in ("Conv", "ConvTranspose"):
+            continue
+        w = weights[node.input[1]]  # (Cout, Cin/group, kh, kw)
+        out = shapes[node.output[0]]
+        if node.op_type == "Conv":
+            macs += int(np.prod(out)) * int(np.prod(w[1:]))
+        else:  # each input pixel scatters Cin x Cout/g x kh x kw
+            macs += int(np.prod(shapes[node.input[0]])) * int(np.prod(w[1:]))
+    return macs
+
+
+def gemm_gflops(threads: int, n: int = 2048, repeats: int = 5) -> float:
+    """onnxruntime MatMul throughput (GFLOP/s), best of `repeats`, on `threads` intra-op threads."""
+    import onnxruntime as ort
+    from onnx import TensorProto, helper
+
+    graph = helper.make_graph([helper.make_node("MatMul", ["a", "b"], ["c"])], "gemm",
+                              [helper.make_tensor_value_info("a", TensorProto.FLOAT, [n, n]),
+                               helper.make_tensor_value_info("b", TensorProto.FLOAT, [n, n])],
+                              [helper.make_tensor_value_info("c", TensorProto.FLOAT, [n, n])])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = threads
+    sess = ort.InferenceSession(model.SerializeToString(), opts, providers=["CPUExecutionProvider"])
+    rng = np.random.default_rng(0)
+    a, b = rng.random((n, n), np.float32), rng.random((n, n), np.float32)
+    sess.run(None, {"a": a, "b": b})
+    best = min(_timed(lambda: sess.run(None, {"a": a, "b": b})) for _ in range(repeats))
+    return 2.0 * n**3 / best / 1e9
+
+
+def _timed(fn) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
+
+
+# --------------------------------------------------------------------------- torch eager from the ONNX graph
+
+
+def torch_from_onnx(model_path: Path):
+    """A callable running the ONNX graph with torch eager ops and the graph's own weights."""
+    import onnx
+    import torch
+    import torch.nn.functional as F
+    from onnx import numpy_helper
+
+    model = onnx.load(str(model_path))
+    inits = {i.name: torch.from_numpy(numpy_helper.to_array(i).copy()) for i in model.graph.initializer}
+    supported = {"Conv", "Relu", "LeakyRelu", "MaxPool", "Resize", "Concat", "Split", "Sigmoid", "Tanh",
+                 "Identity", "Add", "Mul"}
+    unknown = sorted({n.op_type for n in model.graph.node} - supported)
+    if unknown:
+        raise NotImplementedError(f"no torch equivalent here for ONNX op(s) {unknown}")
+    nodes = list(model.graph.node)
+    outputs = [o.name for o in model.graph.output]
+
+    def attrs(node):
+        return {a.name: onnx.helper.get_attribute_value(a) for a in node.attribute}
+
+    def run(x):
+        env = dict(inits)
+        env[model.graph.input[0].name] = x
+        for node in nodes:
+            a = attrs(node)
+            ins = [env[i] if i else None for i in node.input]
+            op = node.op_type
+            if op == "Conv":
+                pads = a.get("pads", [0, 0, 0, 0])
+                if pads[0] != pads[2] or pads[1] != pads[3]:
+                    raise NotImplementedError("asymmetric Conv padding")
+                y = F.conv2d(ins[0], ins[1], ins[2] if len(ins) > 2 else None, stride=a.get("strides", 1),
+                             padding=(pads[0], pads[1]), dilation=a.get("dilations", 1), groups=a.get("group", 1))
+            elif op == "Relu":
+                y = F.relu(ins[0])
+            elif op == "LeakyRelu":
+                y = F.leaky_relu(ins[0], a.get("alpha", 0.01))
+            elif op == "MaxPool":
+                y = F.max_pool2d(ins[0], a["kernel_shape"], a.get("strides", a["kernel_shape"]))
+            elif op == "Resize":
+                scales = ins[2].tolist()
+                y = F.interpolate(ins[0], scale_factor=scales[2:], mode="nearest")
+            elif op == "Concat":
+                y = torch.cat(ins, dim=a["axis"])
+            elif op == "Split":
+                ys = torch.split(ins[0], ins[1].tolist(), dim=a.get("axis", 0))
+                env.update(zip(node.output, ys))
+                continue
+            elif op in ("Sigmoid", "Tanh"):
+                y = torch.sigmoid(ins[0]) if op == "Sigmoid" else torch.tanh(ins[0])
+            elif op == "Identity":
+                y = ins[0]
+            elif op == "Add":
+                y = ins[0] + ins[1]
+            else:  # Mul
+                y = ins[0] * ins[1]
+            env[node.output[0]] = y
+        return [env[o] for o in outputs]
+
+    return run
+
+
+def ort_vs_torch(model_path: Path, tile_shape, threads: int, repeats: int = 3) -> dict:
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = threads
+    sess = ort.InferenceSession(str(model_path), opts, providers=["CPUExecutionProvider"])
+    x = np.random.default_rng(1).normal(size=(1, 3, *tile_shape)).astype(np.float32)
+    sess.run(None, {"image": x})
+    t_ort = min(_timed(lambda: sess.run(None, {"image": x})) for _ in range(repeats))
+    ref = sess.run(None, {"image": x})
+    try:
+        import torch
+
+        torch.set_num_threads(threads)
+        net = torch_from_onnx(model_path)
+        xt = torch.from_numpy(x)
+        with torch.inference_mode():
+            net(xt)
+            t_torch = min(_timed(lambda: net(xt)) for _ in range(repeats))
+            got = net(xt)
+        diff = max(float(np.abs(g.numpy() - r).max()) for g, r in zip(got, ref))
+    except (ImportError, NotImplementedError) as exc:
+        return {"ort_s": t_ort, "torch": f"unavailable: {exc}"}
+    return {"ort_s": t_ort, "torch_s": t_torch, "ratio": t_torch / t_ort, "max_abs_diff": diff,
+            "torch_version": torch.__version__}
+
+
+# --------------------------------------------------------------------------- main
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--size", type=int, default=4724, help="scan edge in pixels (default 4724 = 10 cm)")
+    parser.add_argument("--ppi", type=float, default=1200.0)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--tile", type=int, default=None, help="inference tile edge (default: the library's)")
+    parser.add_argument("--timeout", type=float, default=900.0, help="time box of the conversion, seconds")
+    parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--scan", help=argparse.SUPPRESS)
+    parser.add_argument("--out", help=argparse.SUPPRESS)
+    parser.add_argument("--models", help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.child:
+        child(args)
+        return 0
+
+    from usdmat.inference.delight import coarse_factor_for
+    from usdmat.inference.registry import load_model
+    from usdmat.inference.tiling import DEFAULT_TILE, plan_tiles
+
+    with tempfile.TemporaryDirectory(prefix="usdmat-bench-") as tmp_name:
+        tmp = Path(tmp_name)
+        folder, which = models_dir(tmp)
+        print(f"models: {which}")
+        scan = tmp / "scan_1200ppi.tif"
+        t0 = time.perf_counter()
+        make_scan(scan, args.size, args.ppi)
+        mp = args.size * args.size / 1e6
+        print(f"scan: {args.size}x{args.size} 16-bit TIFF, {mp:.1f} MP at {args.ppi:.0f} PPI "
+              f"({scan.stat().st_size / 1e6:.0f} MB, generated in {time.perf_counter() - t0:.1f} s)")
+
+        cmd = [sys.executable, __file__, "--child", "--scan", str(scan), "--out", str(tmp / "out"),
+               "--models", str(folder), "--threads", str(args.threads)]
+        if args.tile:
+            cmd += ["--tile", str(args.tile)]
+        try:
+            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=args.timeout,
+                                  env=dict(os.environ, PYTHONPATH=str(ROOT)))
+        except subprocess.TimeoutExpired:
+            print(f"conversion did not finish within the time box of {args.timeout:.0f} s")
+            return 0
+        if proc.returncode != 0:
+            print(proc.stderr[-4000:])
+            print(f"conversion failed (exit {proc.returncode})")
+            return 1
+        res = json.loads(proc.stdout.strip().splitlines()[-1])
+        t = res["timings"]
+        print(f"\nconversion on {args.threads} threads: {res['wall']:.1f} s wall, asset valid: {res['ok']}")
+        for key in ("models", "read", "delight.encode", "delight.fine", "delight.coarse", "delight.decode",
+                    "delight", "svbsdf.encode", "svbsdf.network", "svbsdf.decode", "svbsdf", "export"):
+            if key in t:
+                print(f"  {key:<16} {t[key]:8.2f} s")
+        export_steps = {k: v for k, v in t.items() if k.startswith("export.")}
+        print("  export steps     " + ", ".join(f"{k[7:]} {v:.1f} s" for k, v in export_steps.items()))
+        print(f"  tiles            {res['tiles']}")
+        peak_gb = res["peak_rss"] / 1e9
+        print(f"peak RSS: {peak_gb:.2f} GB; throughput {mp / res['wall']:.3f} MP/s end to end")
+
+        # FLOPs per pass, with the same tile plans the conversion used
+        tile = args.tile or DEFAULT_TILE
+        shape = (args.size, args.size)
+        total_flops, passes = 0.0, []
+        for kind in ("delight", "svbsdf"):
+            info = load_model(kind, models_dir=folder, threads=args.threads).info
+            plans = [("fine", shape)]
+            if kind == "delight":
+                factor, _ = coarse_factor_for(args.ppi, info.ppi_range, shape, info.receptive_field)
+                if factor > 1:
+                    plans.append((f"coarse 1/{factor}", (-(-shape[0] // factor), -(-shape[1] // factor))))
+            for label, pshape in plans:
+                plan = plan_tiles(pshape, receptive_field=info.receptive_field, multiple=info.size_multiple,
+                                  tile=tile)
+                flops = 2.0 * conv_macs(Path(info.path), plan.tile_shape) * plan.count
+                total_flops += flops
+                passes.append((kind, label, plan, flops))
+                print(f"  {kind} {label}: {plan.count} tiles of {plan.tile_shape[0]}x{plan.tile_shape[1]} "
+                      f"(overhead x{plan.processed_pixels / (pshape[0] * pshape[1]):.2f}), {flops / 1e12:.3f} TFLOP")
+        gflops = gemm_gflops(args.threads)
+        floor = total_flops / (gflops * 1e9)
+        inference = t.get("delight.fine", 0) + t.get("delight.coarse", 0) + t.get("svbsdf.network", 0)
+        print(f"network FLOPs for this image: {total_flops / 1e12:.3f} TFLOP "
+              f"({total_flops / (shape[0] * shape[1]) / 1e3:.1f} kFLOP per scan pixel, overlap included)")
+        print(f"GEMM throughput (onnxruntime MatMul 2048^3, {args.threads} threads): {gflops:.1f} GFLOP/s")
+        print(f"FLOP floor {floor:.1f} s; measured inference {inference:.1f} s; ratio {inference / floor:.2f}")
+
+        kind, _, plan, _ = passes[0]
+        cmp = ort_vs_torch(Path(load_model(kind, models_dir=folder).info.path), plan.tile_shape, args.threads)
+        if "ratio" in cmp:
+            print(f"onnxruntime vs PyTorch {cmp['torch_version']} eager ({kind} network, one "
+                  f"{plan.tile_shape[0]}x{plan.tile_shape[1]} tile, torch built from the ONNX initializers): "
+                  f"ort {cmp['ort_s']:.2f} s, torch {cmp['torch_s']:.2f} s, ort is {cmp['ratio']:.2f}x faster; "
+                  f"outputs differ by {cmp['max_abs_diff']:.1e}")
+        else:
+            print(f"onnxruntime {cmp['ort_s']:.2f} s per tile; torch comparison {cmp['torch']}")
+
+        print("\ntargets:")
+        rows = [("peak RSS < 2.5 GB", peak_gb < TARGETS["peak_rss_gb"], f"{peak_gb:.2f} GB"),
+                ("inference within 3x of the FLOP floor", inference / floor <= TARGETS["floor_ratio"],
+                 f"{inference / floor:.2f}x"),
+                ("whole conversion < 3 min", res["wall"] < TARGETS["total_s"], f"{res['wall']:.0f} s")]
+        if "ratio" in cmp:
+            rows.append(("onnxruntime >= 1.5x torch eager", cmp["ratio"] >= TARGETS["ort_vs_torch"],
+                         f"{cmp['ratio']:.2f}x"))
+        for text, met, value in rows:
+            print(f"  [{'met' if met else 'MISSED'}] {text}: {value}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

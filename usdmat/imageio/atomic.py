@@ -1,0 +1,121 @@
+"""Atomic writes: a temporary file or folder next to the target, renamed over it only once complete.
+
+Every writer in usdmat goes through these, so a failed or interrupted run leaves either the old output or none,
+never a half-written texture or asset folder.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+from usdmat.errors import ExportError
+
+__all__ = ["atomic_dir", "atomic_file"]
+
+
+def _umask() -> int:
+    # Read without changing it (os.umask can only be read by setting it, which races with other threads).
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    return 0o022
+
+
+def _check_parent(path: Path) -> Path:
+    parent = path.parent
+    if not parent.is_dir():
+        raise ExportError(f"{path}: the output folder {parent} does not exist or is not a folder; create it first")
+    return parent
+
+
+@contextmanager
+def atomic_file(path) -> Iterator[Path]:
+    """Yield a temporary path next to ``path``; rename it over ``path`` when the block succeeds.
+
+    The temporary name keeps the extension (OpenImageIO picks the format from it). On any exception the
+    temporary file is removed and the target is left as it was. The file gets the permissions a plain
+    ``open()`` would give (0666 minus the umask), not mkstemp's 0600.
+
+    Raises
+    ------
+    ExportError
+        The folder is missing or not writable, or the rename fails.
+    """
+    path = Path(path)
+    parent = _check_parent(path)
+    try:
+        fd, tmp_name = tempfile.mkstemp(dir=parent, prefix=f".{path.name}.", suffix=f".tmp{path.suffix}")
+    except OSError as exc:
+        raise ExportError(f"{path}: cannot write in {parent}: {exc.strerror}") from exc
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        yield tmp
+        if not tmp.is_file():
+            raise ExportError(f"{path}: the writer produced no file")
+        os.chmod(tmp, 0o666 & ~_umask())
+        with open(tmp, "rb") as fh:  # flush to disk before the rename makes it visible
+            os.fsync(fh.fileno())
+        try:
+            os.replace(tmp, path)
+        except OSError as exc:
+            raise ExportError(f"{path}: cannot replace the target: {exc.strerror}") from exc
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+@contextmanager
+def atomic_dir(path, *, overwrite: bool = True) -> Iterator[Path]:
+    """Yield a temporary folder next to ``path``; move it to ``path`` when the block succeeds.
+
+    An existing folder at ``path`` is replaced when ``overwrite`` is true: it is renamed aside, the new folder
+    renamed in, and the old one deleted, so a reader sees either the old or the new folder complete (for an
+    instant between the two renames, neither). On any exception the temporary folder is deleted and ``path``
+    is untouched.
+
+    Raises
+    ------
+    ExportError
+        Missing parent, a file at ``path``, ``path`` exists and ``overwrite`` is false, or a rename fails.
+    """
+    path = Path(path)
+    parent = _check_parent(path)
+    if path.exists() and (not path.is_dir() or not overwrite):
+        what = "a file" if not path.is_dir() else "a folder (pass overwrite=True to replace it)"
+        raise ExportError(f"{path}: already exists and is {what}")
+    try:
+        tmp = Path(tempfile.mkdtemp(dir=parent, prefix=f".{path.name}.", suffix=".tmp"))
+    except OSError as exc:
+        raise ExportError(f"{path}: cannot write in {parent}: {exc.strerror}") from exc
+    try:
+        yield tmp
+        os.chmod(tmp, 0o777 & ~_umask())
+        if path.exists():
+            backup = Path(tempfile.mkdtemp(dir=parent, prefix=f".{path.name}.", suffix=".old"))
+            os.rmdir(backup)
+            os.rename(path, backup)
+            try:
+                os.rename(tmp, path)
+            except OSError:
+                os.rename(backup, path)
+                raise
+            shutil.rmtree(backup, ignore_errors=True)
+        else:
+            os.rename(tmp, path)
+    except OSError as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise ExportError(f"{path}: cannot move the finished folder into place: {exc}") from exc
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+

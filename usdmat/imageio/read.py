@@ -1,0 +1,363 @@
+"""Reading image files with OpenImageIO: checks, channel layouts, PPI, and decoding to linear RGB.
+
+The checks run on the header first (size limits, CMYK, sample type) so that nothing large is decoded for a file
+that would be refused. Decisions are listed in the :mod:`usdmat.imageio` docstring.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from usdmat.errors import InputError
+
+__all__ = [
+    "CHANNEL_MODES",
+    "DEFAULT_MAX_PIXELS",
+    "LINEAR_COLORSPACE",
+    "MIN_SIZE",
+    "SRGB_COLORSPACE",
+    "ImageData",
+    "ppi_from_attributes",
+    "read_image",
+    "to_linear",
+]
+
+log = logging.getLogger(__name__)
+
+#: Largest image (width x height) read without being asked: 400 megapixels, an A4 page at about 2000 PPI,
+#: or 18x a 10 cm swatch at 1200 PPI. Checked against the *header* before any pixel is decoded, so a small
+#: file that claims a huge size (a decompression bomb) costs nothing. Pass ``max_pixels`` to read larger scans.
+DEFAULT_MAX_PIXELS = 400_000_000
+
+#: Smallest accepted side in pixels. Below this no map or metric is meaningful (SSIM's window is 7 px) and
+#: a 1x1 "image" is almost always an export mistake (a colour swatch instead of a scan).
+MIN_SIZE = 8
+
+#: Linear Rec.709 / sRGB primaries in OpenImageIO's built-in OCIO config. Not "scene_linear": that role is ACEScg.
+LINEAR_COLORSPACE = "lin_rec709_scene"
+#: sRGB-encoded Rec.709, assumed for 8/16-bit files that carry no colour-space tag.
+SRGB_COLORSPACE = "srgb_texture"
+
+#: ``channels`` values accepted by :func:`read_image`.
+CHANNEL_MODES = ("rgb", "rgba", "grey", "any")
+
+_DTYPES = {"uint8": (8, "uint8"), "uint16": (16, "uint16"), "half": (16, "half"), "float": (32, "float"),
+           "double": (32, "float")}
+_MAGIC = {
+    "tiff": (b"II*\x00", b"MM\x00*"),
+    "png": (b"\x89PNG\r\n\x1a\n",),
+    "jpeg": (b"\xff\xd8\xff",),
+    "openexr": (b"v/1\x01",),
+}
+_EXTENSIONS = {".tif": "tiff", ".tiff": "tiff", ".png": "png", ".jpg": "jpeg", ".jpeg": "jpeg", ".exr": "openexr"}
+_LUMA = np.array([0.2126, 0.7152, 0.0722], dtype=np.float32)
+
+
+
+@dataclass(frozen=True, eq=False)
+class ImageData:
+    """Pixels and what the file said about them.
+
+    Parameters
+    ----------
+    pixels : (H, W, C) float32, read-only
+        Integer files normalised to [0, 1] *as stored* (still encoded, e.g. sRGB); float files as stored.
+        C follows the ``channels`` mode of :func:`read_image` (3, 4, 1, or as stored).
+    bit_depth : {8, 16, 32}
+        Bits per sample in the file (half floats are 16).
+    dtype : {"uint8", "uint16", "half", "float"}
+        Sample type in the file.
+    colorspace : str
+        OCIO colour-space name of the stored values: the file's tag, else ``SRGB_COLORSPACE`` for integer files
+        and ``LINEAR_COLORSPACE`` for float files.
+    ppi : float or None
+        Pixels per inch from resolution metadata with an explicit unit, else None.
+    format : str
+        OpenImageIO format name ("tiff", "png", "jpeg", "openexr", ...).
+    path : str
+    channel_names : tuple of str
+        Names of the returned channels.
+    metadata : dict
+        Extra facts: ``palette`` (bool), ``stored_channels`` (names in the file), ``ppi_y`` where it differs.
+    """
+
+    pixels: np.ndarray
+    bit_depth: int
+    dtype: str
+    colorspace: str
+    ppi: float | None
+    format: str
+    path: str
+    channel_names: tuple = ()
+    metadata: dict = field(default_factory=dict)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(H, W) in pixels."""
+        return self.pixels.shape[:2]
+
+
+# --------------------------------------------------------------------------- reading
+
+
+def _oiio():
+    import OpenImageIO as oiio
+
+    return oiio
+
+
+def _sniff(path: Path) -> tuple[str | None, bytes]:
+    """Format from the first bytes (None when unknown) and the bytes themselves."""
+    with open(path, "rb") as fh:
+        head = fh.read(512)
+    for name, magics in _MAGIC.items():
+        if any(head.startswith(m) for m in magics):
+            return name, head
+    return None, head
+
+
+def _looks_like_text(head: bytes) -> bool:
+    if not head:
+        return False
+    try:
+        text = head.decode("utf-8")
+    except UnicodeDecodeError:
+        return False
+    return all(ch.isprintable() or ch in "\r\n\t" for ch in text)
+
+
+def _open_failure(path: Path, oiio_message: str) -> InputError:
+    """An actionable message for a file OpenImageIO could not open."""
+    expected = _EXTENSIONS.get(path.suffix.lower())
+    actual, head = _sniff(path)
+    if expected and actual is None and _looks_like_text(head):
+        return InputError(f"{path}: not a {expected.upper()} image: the file is text "
+                          f"(was a text file renamed to {path.suffix}?)")
+    if expected and actual and actual != expected:
+        return InputError(f"{path}: the extension says {expected.upper()} but the content is {actual.upper()}; "
+                          f"rename the file to match its content")
+    low = oiio_message.lower()
+    if "malicious" in low or "header claims" in low:
+        return InputError(f"{path}: the header claims an image far larger than the file can hold (a corrupt "
+                          f"header or a decompression bomb): {oiio_message.strip()}")
+    if any(word in low for word in ("premature end", "end of file", "truncat", "short read", "unexpected end")):
+        return InputError(f"{path}: the file is truncated (copy it again from its source): {oiio_message.strip()}")
+    return InputError(f"{path}: cannot read this image; it is corrupt or not a supported format "
+                      f"(TIFF, PNG, JPEG, EXR): {oiio_message.strip() or 'unknown error'}")
+
+
+def _png_is_palette(head: bytes) -> bool:
+    # IHDR is always the first chunk: signature (8) + length (4) + "IHDR" (4) + w (4) + h (4) + depth (1) + type.
+    return len(head) > 25 and head[12:16] == b"IHDR" and head[25] == 3
+
+
+def ppi_from_attributes(x_resolution, unit) -> float | None:
+    """Pixels per inch from a resolution value and its unit, trusting explicit physical units only.
+
+    Parameters
+    ----------
+    x_resolution : float or None
+        Pixels per ``unit``.
+    unit : str or None
+        "in"/"inch" or "cm"; anything else (including "none" and missing) gives None.
+
+    Returns
+    -------
+    float or None
+    """
+    if x_resolution is None or unit is None:
+        return None
+    try:
+        value = float(x_resolution)
+    except (TypeError, ValueError):
+        return None
+    if not np.isfinite(value) or value <= 0:
+        return None
+    unit = str(unit).strip().lower()
+    if unit in ("in", "inch", "inches"):
+        return value
+    if unit in ("cm", "centimeter", "centimetre"):
+        return value * 2.54
+    return None
+
+
+def _spec_ppi(spec) -> tuple[float | None, float | None]:
+    unit = spec.get_string_attribute("ResolutionUnit", "") or None
+    x = spec.getattribute("XResolution")
+    y = spec.getattribute("YResolution")
+    return ppi_from_attributes(x, unit), ppi_from_attributes(y, unit)
+
+
+def _check_not_cmyk(path: Path, spec) -> None:
+    tiff_space = spec.get_string_attribute("tiff:ColorSpace", "").upper()
+    jpeg_space = spec.get_string_attribute("jpeg:ColorSpace", "").upper()
+    photometric = spec.get_int_attribute("tiff:PhotometricInterpretation", -1)
+    if tiff_space == "CMYK" or photometric == 5 or jpeg_space in ("CMYK", "YCCK"):
+        raise InputError(f"{path}: CMYK images are not supported (converting them without their ICC profile "
+                         "gives wrong colours); convert the file to RGB in a colour-managed tool first")
+
+
+def _select_channels(px: np.ndarray, names: tuple, alpha: int, mode: str) -> tuple[np.ndarray, tuple]:
+    """Reshape stored channels into the requested layout (see :func:`read_image`)."""
+    nch = px.shape[2]
+    if mode == "any":
+        return px, names
+    if nch == 1:
+        grey, a = px[..., 0], None
+    elif nch == 2:
+        # Two channels in a scan or map file are grey + alpha (PNG "LA"); OIIO names them Y, A.
+        grey, a = px[..., 0], px[..., 1]
+    else:
+        upper = [n.upper() for n in names]
+        idx = [upper.index(c) for c in "RGB"] if all(c in upper for c in "RGB") else [0, 1, 2]
+        rgb = px[..., idx]
+        a_idx = alpha if 0 <= alpha < nch and alpha not in idx else (upper.index("A") if "A" in upper else -1)
+        a = px[..., a_idx] if a_idx >= 0 else None
+        grey = None
+    if mode == "grey":
+        if grey is None:
+            # Weighted like luminance so an RGB map whose channels are equal comes back unchanged.
+            grey = rgb @ _LUMA
+        return grey[..., None], ("Y",)
+    if grey is not None:
+        rgb = np.repeat(grey[..., None], 3, axis=2)
+    if mode == "rgb":
+        return rgb, ("R", "G", "B")
+    if a is None:
+        a = np.ones(rgb.shape[:2], np.float32)
+    return np.concatenate([rgb, a[..., None]], axis=2), ("R", "G", "B", "A")
+
+
+def read_image(path, *, channels: str = "rgb", max_pixels: int = DEFAULT_MAX_PIXELS,
+               min_size: int = MIN_SIZE) -> ImageData:
+    """Read a TIFF, PNG, JPEG or EXR file (any format OpenImageIO reads) into float32 pixels.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    channels : {"rgb", "rgba", "grey", "any"}
+        "rgb": 3 channels, grey expanded, alpha dropped. "rgba": 4 channels, alpha kept or created as 1.
+        "grey": 1 channel; colour files are reduced with Rec.709 luma weights on the stored values.
+        "any": the channels as stored (their names in ``channel_names``).
+    max_pixels : int
+        Refuse files whose header claims more than this many pixels (width x height x depth).
+    min_size : int
+        Refuse files with a side shorter than this.
+
+    Returns
+    -------
+    ImageData
+
+    Raises
+    ------
+    InputError
+        Missing, empty, truncated, corrupt or mislabelled file; CMYK; unsupported sample type; NaN/Inf pixels;
+        too small; more pixels than ``max_pixels``.
+    """
+    if channels not in CHANNEL_MODES:
+        raise InputError(f"channels must be one of {CHANNEL_MODES}, got {channels!r}")
+    p = Path(path)
+    if not p.exists():
+        raise InputError(f"{p}: no such file")
+    if p.is_dir():
+        raise InputError(f"{p}: is a folder, not an image file")
+    if p.stat().st_size == 0:
+        raise InputError(f"{p}: the file is empty (0 bytes); it was not written completely")
+    oiio = _oiio()
+    config = oiio.ImageSpec()
+    config.attribute("oiio:UnassociatedAlpha", 1)  # keep straight alpha (opacity) as stored
+    inp = oiio.ImageInput.open(str(p), config)
+    if inp is None:
+        raise _open_failure(p, oiio.geterror())
+    try:
+        spec = inp.spec()
+        w, h, d = spec.width, spec.height, max(spec.depth, 1)
+        if w * h * d > max_pixels:
+            raise InputError(f"{p}: the header claims {w}x{h} pixels ({w * h * d / 1e6:.0f} megapixels), more than "
+                             f"the limit of {max_pixels / 1e6:.0f} megapixels; if this is a real scan, raise "
+                             "max_pixels (it guards against decompression bombs)")
+        if w < min_size or h < min_size:
+            raise InputError(f"{p}: the image is {w}x{h} pixels; at least {min_size}x{min_size} is needed")
+        _check_not_cmyk(p, spec)
+        fmt = str(spec.format)
+        if fmt not in _DTYPES:
+            raise InputError(f"{p}: sample type {fmt} is not supported; save as 8/16-bit integer or half/float")
+        bit_depth, dtype = _DTYPES[fmt]
+        px = inp.read_image(oiio.FLOAT)
+        if px is None or inp.has_error:
+            # The header was fine, so the pixel data is short or damaged; decoders cannot tell which reliably.
+            message = (inp.geterror() or oiio.geterror() or "decoder error").strip()
+            raise InputError(f"{p}: the pixel data is truncated or corrupt (copy the file again from its "
+                             f"source): {message}")
+        file_format = inp.format_name()
+        head = _sniff(p)[1]
+        names = tuple(spec.channelnames)
+        alpha = spec.alpha_channel
+        tag = spec.get_string_attribute("oiio:ColorSpace", "")
+        palette = (spec.get_string_attribute("tiff:ColorSpace", "").lower() == "palette"
+                   or spec.get_int_attribute("tiff:PhotometricInterpretation", -1) == 3
+                   or (file_format == "png" and _png_is_palette(head)))
+        ppi, ppi_y = _spec_ppi(spec)
+    finally:
+        inp.close()
+    px = np.asarray(px, dtype=np.float32).reshape(h, w, -1)
+    if dtype in ("half", "float"):
+        bad = ~np.isfinite(px)
+        if bad.any():
+            count = int(bad.any(axis=2).sum())
+            raise InputError(f"{p}: {count} pixel(s) are NaN or infinite; fix the render or export that made this "
+                             "file (usdmat needs finite values)")
+    px, names_out = _select_channels(px, names, alpha, channels)
+    px = np.ascontiguousarray(px, dtype=np.float32)
+    px.setflags(write=False)
+    if palette:
+        log.warning("%s: palette image expanded to RGB; its colours were already quantised to a palette", p)
+    metadata = {"palette": bool(palette), "stored_channels": names}
+    if ppi is not None and ppi_y is not None and abs(ppi_y - ppi) > 1e-3 * ppi:
+        metadata["ppi_y"] = ppi_y
+        log.warning("%s: non-square pixels (%.2f x %.2f PPI); using the horizontal resolution", p, ppi, ppi_y)
+    colorspace = tag or (LINEAR_COLORSPACE if dtype in ("half", "float") else SRGB_COLORSPACE)
+    return ImageData(pixels=px, bit_depth=bit_depth, dtype=dtype, colorspace=colorspace, ppi=ppi,
+                     format=file_format, path=str(p), channel_names=names_out, metadata=metadata)
+
+
+def to_linear(data: ImageData) -> np.ndarray:
+    """Linear Rec.709-primaries RGB from an :class:`ImageData`, through OpenImageIO's colour management.
+
+    Parameters
+    ----------
+    data : ImageData
+        Any channel layout: grey is expanded to RGB and alpha dropped.
+
+    Returns
+    -------
+    (H, W, 3) float32, linear sRGB primaries (``LINEAR_COLORSPACE``).
+
+    Raises
+    ------
+    InputError
+        The file's colour-space tag is unknown to the OCIO config.
+    """
+    px = np.asarray(data.pixels, dtype=np.float32)
+    if px.ndim != 3:
+        raise InputError(f"{data.path}: expected (H, W, C) pixels, got shape {px.shape}")
+    if px.shape[2] in (1, 2):
+        rgb = np.repeat(px[..., :1], 3, axis=2)
+    else:
+        rgb = px[..., :3]
+    oiio = _oiio()
+    cfg = oiio.ColorConfig()
+    space = data.colorspace or SRGB_COLORSPACE
+    if cfg.equivalent(space, LINEAR_COLORSPACE) or cfg.isData(space):
+        # Already linear Rec.709, or tagged as raw data: there is nothing to decode.
+        return np.array(rgb, dtype=np.float32, copy=True)
+    buf = oiio.ImageBuf(np.ascontiguousarray(rgb, dtype=np.float32))
+    out = oiio.ImageBufAlgo.colorconvert(buf, space, LINEAR_COLORSPACE)
+    if out.has_error:
+        raise InputError(f"{data.path}: cannot convert colour space {space!r} to linear: {out.geterror()}")
+    return np.asarray(out.get_pixels(oiio.FLOAT), dtype=np.float32).reshape(rgb.shape)
+
