@@ -302,14 +302,21 @@ def _assert_library_usda_composes(library_dir: Path, names) -> None:
     assert not stage.GetCompositionErrors()
 
 
-def test_local_cluster_batch_records_good_and_bad_inputs_and_a_rerun_skips(tmp_path, mixed_inputs, models_dir):
-    lib = tmp_path / "lib"
+@pytest.fixture(scope="module")
+def local_library(tmp_path_factory, mixed_inputs, models_dir):
+    """The mixed inputs converted once on an embedded LocalCluster: (library folder, summary, library.json assets)."""
+    lib = tmp_path_factory.mktemp("local") / "lib"
     summary = library.batch([mixed_inputs], lib, workers=1, threads_per_worker=1, models_dir=models_dir,
                             progress=False)
+    return lib, summary, _entries(lib)
+
+
+def test_local_cluster_batch_records_good_and_bad_inputs_and_a_rerun_skips(local_library, mixed_inputs,
+                                                                          models_dir):
+    lib, summary, entries = local_library
     got = {r.name: (r.status, r.error_type) for r in summary.results}
     assert got == EXPECTED
     assert summary.exit_code == 1 and summary.counts == {"done": 2, "failed": 2, "skipped": 0, "pending": 0}
-    entries = _entries(lib)
     assert "text" in entries["notes"]["error"] and "truncated" in entries["truncated"]["error"]
     assert entries["denim"]["models"]["svbsdf"]["version"] == "0.0.0-fixture"
     assert entries["denim"]["timings"]["task"] > 0
@@ -323,9 +330,11 @@ def test_local_cluster_batch_records_good_and_bad_inputs_and_a_rerun_skips(tmp_p
     _same_library(entries, _entries(lib))
     assert not (lib / library.STAGING_DIR).exists()
 
-    # a changed option is a different job: the good scans are converted again
+    # a changed option is a different job: that scan is converted again, the rest of the library stays listed
     third = library.batch([mixed_inputs / "denim.png"], lib, models_dir=models_dir, max_texture=32, progress=False)
     assert [(r.name, r.status) for r in third.results] == [("denim", "done")]
+    assert library.read_stamp(lib / "denim")["key"] != entries["denim"]["key"]
+    assert sorted(_entries(lib)) == ["denim", "felt"]
 
 
 def _free_port() -> int:
@@ -406,16 +415,14 @@ def worker_factory(scheduler, tmp_path):
 
 
 def test_external_scheduler_and_worker_build_the_same_library(tmp_path, mixed_inputs, models_dir, scheduler,
-                                                              worker_factory):
+                                                              worker_factory, local_library):
     worker_factory()
-    local = tmp_path / "local"
-    library.batch([mixed_inputs], local, workers=1, models_dir=models_dir, progress=False)
     remote = tmp_path / "remote"
     summary = library.batch([str(mixed_inputs / "**" / "*.png")], remote, scheduler=scheduler,
                             models_dir=models_dir, progress=False)
     assert summary.scheduler == scheduler and summary.workers == 1
     assert {r.name: (r.status, r.error_type) for r in summary.results} == EXPECTED, [r.error for r in summary.results]
-    _same_library(_entries(local), _entries(remote))
+    _same_library(local_library[2], _entries(remote))
     _assert_library_usda_composes(remote, ["denim", "felt"])
 
 
@@ -430,18 +437,22 @@ def test_worker_killed_mid_task_loses_nothing(tmp_path, mixed_inputs, models_dir
         inputs, lib, scheduler=scheduler, models_dir=models_dir, progress=False)), daemon=True)
     runner.start()
     deadline = time.monotonic() + 60
-    while not any((lib / library.STAGING_DIR).glob("*")):  # a task is inside its deliberate delay
+    while not (started := list((lib / library.STAGING_DIR).glob("*"))):  # a task is inside its deliberate delay
         assert time.monotonic() < deadline and runner.is_alive(), "no task started"
         time.sleep(0.05)
+    victim = started[0].name.rsplit("-", 1)[0]
     with Client(scheduler, timeout="20s") as client:
         pids = client.run(os.getpid)
     assert len(pids) == 1
-    os.kill(next(iter(pids.values())), signal.SIGKILL)  # the worker process, not its nanny: it comes back
+    killed = next(iter(pids.values()))
+    os.kill(killed, signal.SIGKILL)  # the worker process, not its nanny: the nanny starts a new one
     assert not (lib / "denim").exists() and not (lib / "felt").exists()  # a killed task leaves nothing finished
     runner.join(timeout=120)
     assert not runner.is_alive(), "the batch did not finish after the worker was killed"
     summary = outcome["summary"]
     assert {r.name: r.status for r in summary.results} == {"denim": "done", "felt": "done"}
+    by_name = {r.name: r for r in summary.results}
+    assert not by_name[victim].worker.endswith(f":{killed}")  # the killed task ran again, on the new worker
     assert all(library.read_stamp(lib / n)["key"] == r.key for n, r in zip(("denim", "felt"), summary.results))
     assert not (lib / library.STAGING_DIR).exists()
     _assert_library_usda_composes(lib, ["denim", "felt"])

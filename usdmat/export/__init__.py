@@ -159,7 +159,11 @@ def _validate(asset_dir: Path, files: dict, timings: dict, profile: str) -> tupl
         if role not in files:
             continue
         kwargs = {"profile": "full"} if role == "usdz" and profile == "full" else {}
-        for finding in validate.check(asset_dir / files[role], **kwargs):
+        try:
+            found = validate.check(asset_dir / files[role], **kwargs)
+        except UsdmatError as exc:  # a file usdmat just wrote that cannot even be read is an export failure
+            raise ExportError(f"{files[role]}: written but not readable by the validator: {exc}") from exc
+        for finding in found:
             record = {k: getattr(finding, k) for k in ("rule", "severity", "message", "path")}
             for key in ("message", "path"):
                 text = record[key]

@@ -206,7 +206,7 @@ def _provenance(material, provenance: dict) -> None:
     values = {
         "usdmat:capture:ppi": float(provenance.get("ppi") or 0.0),
         "usdmat:capture:texelSize": float(provenance.get("texel_size") or 0.0),
-        "usdmat:capture:device": str(provenance.get("device") or ""),
+        "usdmat:capture:device": _device_text(provenance.get("device")),
         "usdmat:capture:illumination": str(provenance.get("illumination") or "unknown"),
         "usdmat:capture:source": str(provenance.get("source") or ""),
         "usdmat:capture:modelVersions": json.dumps(provenance.get("models") or {}, sort_keys=True),
@@ -215,6 +215,15 @@ def _provenance(material, provenance: dict) -> None:
     for attr_name, (type_name, _) in CAPTURE_ATTRIBUTES.items():
         attr = prim.CreateAttribute(attr_name, Sdf.ValueTypeNames.Find(type_name), False, Sdf.VariabilityUniform)
         attr.Set(values[attr_name])
+
+
+def _device_text(device) -> str:
+    """The scanner record as JSON (a dict from a profile) or as given (a plain device name)."""
+    if not device:
+        return ""
+    if isinstance(device, str):
+        return device
+    return json.dumps(device, sort_keys=True, default=str)
 
 
 def _mesh(stage, path: str, preview, material) -> None:

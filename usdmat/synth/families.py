@@ -174,17 +174,23 @@ def leather(rng: np.random.Generator, ctx: Context, angle: float) -> tuple[Layer
                    "thickness_mm": thickness * 1e3, "variation": variation}
 
 
-def _fibre_sheet(rng, ctx: Context, angle: float, *, length_mm, relief_mm, layers: float, width_mm, spread):
+def _fibre_sheet(rng, ctx: Context, angle: float, *, length_mm, relief_mm, layers: float, width_mm, spread,
+                 with_value: bool):
+    """Relief of a fibre mat: visible fibres (splatted curves, cost-bounded) over a fibrous noise for the many
+    fibres finer than a pixel, plus cloudy formation ("flocs"). Returns height (m), normalised fibre coverage,
+    per-fibre value, normalised floc field, params."""
     shape = ctx.shape
     length = log_uniform(rng, length_mm) * 1e-3 / ctx.texel
     width = max(uniform(rng, width_mm) * 1e-3 / ctx.texel, 0.7)
     count = int(layers * shape[0] * shape[1] / (length * max(width, 1.0)))
     cov, value = splat_fibres(rng, shape, count, (0.5 * length, 1.5 * length), width, curvature=0.4,
-                              angle_rad=angle, angle_spread_rad=spread, max_points=250_000)
+                              angle_rad=angle, angle_spread_rad=spread, max_points=60_000, with_value=with_value)
     cov = (cov - cov.mean()) / max(float(cov.std()), 1e-6)
+    aniso = 1.0 + 3.0 * (1.0 - spread / np.pi)
+    fine = band_noise(rng, shape, (2.0, max(length / 3, 3.0)), beta=1.0, anisotropy=aniso, angle_rad=angle)
     floc = band_noise(rng, shape, (1e-3 / ctx.texel, 6e-3 / ctx.texel), beta=2.0)
     relief = log_uniform(rng, relief_mm) * 1e-3
-    height = np.float32(relief) * (0.8 * cov + 0.6 * floc)
+    height = np.float32(relief) * (0.6 * cov + 0.5 * fine + 0.5 * floc)
     return height.astype(np.float32), cov, value, floc, {"fibre_length_px": length, "fibre_width_px": width,
                                                           "fibres": count, "relief_mm": relief * 1e3}
 
@@ -193,11 +199,11 @@ def felt(rng: np.random.Generator, ctx: Context, angle: float) -> tuple[Layer, d
     """Felt: a thick mat of randomly oriented fibres, possibly of two colours (heather)."""
     fc = ctx.config.family
     shape = ctx.shape
+    heather = rng.random() < 0.4
     height, cov, value, floc, p = _fibre_sheet(rng, ctx, angle, length_mm=fc.felt_fibre_length_mm,
                                                relief_mm=fc.felt_relief_mm, layers=4.0, width_mm=(0.015, 0.04),
-                                               spread=np.pi)
+                                               spread=np.pi, with_value=heather)
     c1 = textile_colour(rng)
-    heather = rng.random() < 0.4
     c2 = textile_colour(rng) if heather else c1
     mix = smoothstep(0.3, 0.7, value) if heather else np.zeros(shape, np.float32)
     variation = uniform(rng, ctx.config.layers.thread_colour_variation)
@@ -215,7 +221,7 @@ def paper(rng: np.random.Generator, ctx: Context, angle: float) -> tuple[Layer, 
     shape = ctx.shape
     height, cov, value, floc, p = _fibre_sheet(rng, ctx, angle, length_mm=fc.paper_fibre_length_mm,
                                                relief_mm=fc.paper_relief_mm, layers=3.0, width_mm=(0.01, 0.03),
-                                               spread=np.deg2rad(70))
+                                               spread=np.deg2rad(70), with_value=False)
     kind = ("white", "cream", "kraft", "coloured")[int(rng.choice(4, p=[0.45, 0.2, 0.15, 0.2]))]
     base = {"white": hsv_colour(0.1, uniform(rng, (0.0, 0.04)), uniform(rng, (0.88, 0.97))),
             "cream": hsv_colour(uniform(rng, (0.1, 0.15)), uniform(rng, (0.08, 0.2)), uniform(rng, (0.85, 0.95))),

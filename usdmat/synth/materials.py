@@ -194,7 +194,7 @@ def finalise(layer: Layer, texel: float, config: SynthConfig, params: dict) -> M
     """
     lc = config.layers
     albedo = np.clip(layer.albedo, *lc.albedo_range).astype(np.float32)
-    amax = albedo.max(axis=-1)
+    amax = np.maximum(np.maximum(albedo[..., 0], albedo[..., 1]), albedo[..., 2])
     bound = np.float32(lc.specular_albedo_bound)
     spec = np.clip(np.minimum(layer.specular, (1 - amax) / bound), 0, 1).astype(np.float32)
     t_cap = np.clip((1 - amax - spec * bound) / amax, 0, 1)

@@ -164,7 +164,8 @@ def splat_fibres(
     curvature: float = 0.3,
     angle_rad: float | None = None,
     angle_spread_rad: float = np.pi,
-    max_points: int = 400_000,
+    max_points: int = 100_000,
+    with_value: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Coverage of ``count`` short curved fibres (quadratic Bézier curves), splatted bilinearly and blurred.
 
@@ -178,6 +179,10 @@ def splat_fibres(
         Sideways bow of the control point as a fraction of the length.
     angle_rad, angle_spread_rad : float
         Mean orientation and the width of the uniform spread around it (``None``: isotropic).
+    max_points : int
+        Cost bound: beyond it, fewer fibres are drawn (and the result says so through its lower coverage).
+    with_value : bool
+        False skips the per-fibre value (returned as 0.5 everywhere).
 
     Returns
     -------
@@ -190,7 +195,7 @@ def splat_fibres(
     if count <= 0:
         return np.zeros(shape, np.float32), np.full(shape, 0.5, np.float32)
     lengths = np.exp(rng.uniform(np.log(length_px[0]), np.log(max(length_px[1], length_px[0] * 1.0001)), count))
-    pts_per = np.clip(np.ceil(lengths * 1.5).astype(np.int64), 3, None)
+    pts_per = np.clip(np.ceil(lengths).astype(np.int64), 3, None)  # about one point per pixel
     if pts_per.sum() > max_points:  # keep the cost bounded: fewer, equally long fibres
         keep = max(1, int(count * max_points / pts_per.sum()))
         lengths, pts_per, count = lengths[:keep], pts_per[:keep], keep
@@ -205,26 +210,33 @@ def splat_fibres(
     value = rng.random(count)
     fibre = np.repeat(np.arange(count), pts_per)
     starts = np.cumsum(pts_per) - pts_per
-    t = (np.arange(pts_per.sum()) - starts[fibre]) / (pts_per[fibre] - 1)
-    t = t[:, None]
-    pts = (1 - t) ** 2 * p0[fibre] + 2 * (1 - t) * t * p1[fibre] + t * t * p2[fibre]
-    r, c = pts[:, 0] % h, pts[:, 1] % w  # periodic: fibres wrap around like the band noise
-    r0, c0 = np.floor(r).astype(np.int64), np.floor(c).astype(np.int64)
+    t = ((np.arange(pts_per.sum()) - starts[fibre]) / (pts_per[fibre] - 1)).astype(np.float32)
+    b0, b1, b2 = (1 - t) ** 2, 2 * (1 - t) * t, t * t
+    p0, p1, p2 = p0.astype(np.float32), p1.astype(np.float32), p2.astype(np.float32)
+    r = (b0 * p0[fibre, 0] + b1 * p1[fibre, 0] + b2 * p2[fibre, 0]) % np.float32(h)
+    c = (b0 * p0[fibre, 1] + b1 * p1[fibre, 1] + b2 * p2[fibre, 1]) % np.float32(w)
+    r0, c0 = r.astype(np.int64), c.astype(np.int64)  # r, c >= 0: truncation is floor
     fr, fc = r - r0, c - c0
-    weight = (lengths / pts_per)[fibre]  # length per point, so coverage ~ fibre length crossing the pixel
+    weight = (lengths / pts_per).astype(np.float32)[fibre]  # length per point: coverage ~ length in the pixel
+    wval = weight * value.astype(np.float32)[fibre]
+    r1, c1 = (r0 + 1) % h, (c0 + 1) % w
+    r0, c0 = r0 % h, c0 % w
     cov = np.zeros(h * w, np.float64)
     val = np.zeros(h * w, np.float64)
-    for dr, dc, wgt in ((0, 0, (1 - fr) * (1 - fc)), (1, 0, fr * (1 - fc)), (0, 1, (1 - fr) * fc), (1, 1, fr * fc)):
-        idx = ((r0 + dr) % h) * w + (c0 + dc) % w
-        ww = wgt * weight
-        cov += np.bincount(idx, ww, minlength=h * w)
-        val += np.bincount(idx, ww * value[fibre], minlength=h * w)
+    for rr, cc, wgt in ((r0, c0, (1 - fr) * (1 - fc)), (r1, c0, fr * (1 - fc)), (r0, c1, (1 - fr) * fc),
+                        (r1, c1, fr * fc)):
+        idx = rr * w + cc
+        cov += np.bincount(idx, wgt * weight, minlength=h * w)
+        if with_value:
+            val += np.bincount(idx, wgt * wval, minlength=h * w)
     sigma = max(width_px / 2.35, 0.5)
     cov = cov.reshape(h, w).astype(np.float32)
     val = val.reshape(h, w).astype(np.float32)
     # a fibre of width w covers ~w pixels across its length: scale so a lone fibre's centre line reads about 1
     scale = max(width_px, 1.0)
     cov_b = blur(cov, sigma, mode="wrap") * np.float32(scale)
+    if not with_value:
+        return cov_b.astype(np.float32), np.full(shape, 0.5, np.float32)
     val_b = blur(val, sigma, mode="wrap") * np.float32(scale)
     fibre_value = np.where(cov_b > 1e-6, val_b / np.maximum(cov_b, 1e-6), 0.5)
     return cov_b.astype(np.float32), fibre_value.astype(np.float32)

@@ -36,6 +36,7 @@ __all__ = [
     "frankot_chellappa",
     "TexturePool",
     "get_pool",
+    "warm",
 ]
 
 TEXTURE_DIR = Path(__file__).resolve().parent / "textures"
@@ -250,3 +251,14 @@ class TexturePool:
 def get_pool(split: str, config: PoolConfig | None = None) -> TexturePool:
     """A cached `TexturePool` (one per split and config per process)."""
     return TexturePool(split, config)
+
+
+def warm(split: str | None = None) -> None:
+    """Decode every pool file of ``split`` (both sides when None) and integrate every normal map now, so later
+    samples pay no first-use cost (benchmarks, long training runs)."""
+    chosen = load_split()
+    for side in (SPLITS if split is None else (split,)):
+        for rel in chosen[side]["albedo"]:
+            _decode(rel)
+        for rel in chosen[side]["normal"]:
+            _relief(rel)

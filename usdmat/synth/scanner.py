@@ -243,6 +243,8 @@ def render(material: Svbsdf, height: np.ndarray, illumination: Illumination, bac
     # the lid only shows where light can cross the sheet (holes, or T·A > 0)
     lit_backing = bool(lid.max() > 0) and (not o.all() or float(ta.max()) > 1e-4)
     sheet_gap = float(gap[o].mean()) if o.any() else 0.0
+    if lit_backing:
+        passing_spread = blur_wide(passing, min(backing.gap_m / texel, lid_blur_max_px))
     for lamp in illumination.lamps:
         l_plane, l_z, fall = _geometry(gap, lamp)
         n_plane = n[..., 1] if lamp.axis == "y" else n[..., 0]
@@ -260,11 +262,12 @@ def render(material: Svbsdf, height: np.ndarray, illumination: Illumination, bac
         if lit_backing:
             # the ray reaching the lid point behind pixel p crossed the sheet nearer the lamp by (gap_lid - gap)·tan θ
             shift = max(backing.gap_m - sheet_gap, 0.0) * np.tan(np.deg2rad(lamp.incidence_deg)) / texel
-            crossing = _from_frame(shift_rows(_to_frame(passing, lamp), shift), lamp)
             _, lz_lid, fall_lid = _geometry(backing.gap_m, lamp)
-            e_lid = crossing * np.float32(fall_lid * lz_lid)  # flat lid: n·l = l_z
-            spread = min(backing.gap_m / texel, lid_blur_max_px)
-            back += lid * ((1.0 - o3) * e_lid + ta * blur_wide(e_lid, spread))
+            e0 = np.float32(fall_lid * lz_lid)  # flat lid: n·l = l_z
+            e_lid = _from_frame(shift_rows(_to_frame(passing, lamp), shift), lamp) * e0
+            # light leaving the lid diffusely reaches the sheet from an area ~ the gap wide (blur and shift commute)
+            e_lid_spread = _from_frame(shift_rows(_to_frame(passing_spread, lamp), shift), lamp) * e0
+            back += lid * ((1.0 - o3) * e_lid + ta * e_lid_spread)
     k = np.float32(1.0 / len(illumination.lamps))
     amb = np.float32(illumination.ambient)
     out = o3 * ((1 - amb) * k * front + amb * a) + (1 - amb) * k * back

@@ -43,11 +43,17 @@ def l1_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return (pred - target).abs().mean()
 
 
-def _gaussian_window(size: int, sigma: float, channels: int, like: torch.Tensor) -> torch.Tensor:
+def _gaussian_1d(size: int, sigma: float, like: torch.Tensor) -> torch.Tensor:
     coords = torch.arange(size, dtype=like.dtype, device=like.device) - (size - 1) / 2
     g = torch.exp(-(coords**2) / (2 * sigma**2))
-    g = g / g.sum()
-    return (g[:, None] * g[None, :]).expand(channels, 1, size, size).contiguous()
+    return g / g.sum()
+
+
+def _blur(x: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
+    # Separable Gaussian, valid region: two 1-D depthwise passes cost 2k instead of k² per pixel.
+    c = x.shape[1]
+    x = F.conv2d(x, g.view(1, 1, 1, -1).expand(c, 1, 1, -1), groups=c)
+    return F.conv2d(x, g.view(1, 1, -1, 1).expand(c, 1, -1, 1), groups=c)
 
 
 def ssim(pred: torch.Tensor, target: torch.Tensor, data_range: float = 1.0, window: int = 11,
@@ -57,12 +63,12 @@ def ssim(pred: torch.Tensor, target: torch.Tensor, data_range: float = 1.0, wind
     With `return_cs`, also returns the contrast-structure term used by multi-scale SSIM.
     """
     c = pred.shape[1]
-    w = _gaussian_window(min(window, pred.shape[-1], pred.shape[-2]), sigma, c, pred)
+    g = _gaussian_1d(min(window, pred.shape[-1], pred.shape[-2]), sigma, pred)
     c1, c2 = (0.01 * data_range) ** 2, (0.03 * data_range) ** 2
-    mu_x, mu_y = F.conv2d(pred, w, groups=c), F.conv2d(target, w, groups=c)
-    sxx = F.conv2d(pred * pred, w, groups=c) - mu_x**2
-    syy = F.conv2d(target * target, w, groups=c) - mu_y**2
-    sxy = F.conv2d(pred * target, w, groups=c) - mu_x * mu_y
+    # one blur call over the five moments (x, y, x², y², xy) stacked along channels
+    moments = _blur(torch.cat([pred, target, pred * pred, target * target, pred * target], dim=1), g)
+    mu_x, mu_y, exx, eyy, exy = moments.split(c, dim=1)
+    sxx, syy, sxy = exx - mu_x**2, eyy - mu_y**2, exy - mu_x * mu_y
     cs = (2 * sxy + c2) / (sxx + syy + c2)
     s = ((2 * mu_x * mu_y + c1) / (mu_x**2 + mu_y**2 + c1)) * cs
     return (s.mean(), cs.mean()) if return_cs else s.mean()
