@@ -287,7 +287,7 @@ def main(argv=None) -> int:
         if args.tile:
             cmd += ["--tile", str(args.tile)]
         try:
-            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=args.timeout,
+            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=args.timeout, check=False,
                                   env=dict(os.environ, PYTHONPATH=str(ROOT)))
         except subprocess.TimeoutExpired:
             print(f"conversion did not finish within the time box of {args.timeout:.0f} s")

@@ -21,13 +21,13 @@ from onnx import TensorProto, helper, numpy_helper
 
 __all__ = [
     "OUTPUTS",
+    "broken_model",
     "build_model",
+    "corrupt_file",
+    "delight_model",
     "receptive_field",
     "save",
-    "delight_model",
     "svbsdf_model",
-    "broken_model",
-    "corrupt_file",
 ]
 
 #: graph outputs per model kind: name -> channel count (docs/contracts.md)

@@ -456,3 +456,42 @@ def test_worker_killed_mid_task_loses_nothing(tmp_path, mixed_inputs, models_dir
     assert all(library.read_stamp(lib / n)["key"] == r.key for n, r in zip(("denim", "felt"), summary.results))
     assert not (lib / library.STAGING_DIR).exists()
     _assert_library_usda_composes(lib, ["denim", "felt"])
+
+
+def test_ctrl_c_cancels_cleanly_and_a_rerun_resumes(tmp_path, mixed_inputs, models_dir):
+    """`usdmat batch` in its own process group gets SIGINT (what a terminal's Ctrl-C sends) after the first asset.
+
+    With one single-threaded worker, one of the two other scans is converting at that moment (it may still finish
+    while the cluster shuts down) and the other has not started: it must come out "pending", and the rerun does it.
+    """
+    from usdmat import cli
+
+    lib = tmp_path / "lib"
+    inputs = [str(mixed_inputs / "denim.png"), str(mixed_inputs / "sub" / "felt.png"),
+              str(_scan(tmp_path / "silk.png", 3))]
+    cmd = [sys.executable, "-m", "usdmat", "batch", *inputs, "-o", str(lib), "--workers", "1",
+           "--models", str(models_dir), "--quiet"]
+    proc = _start(cmd, tmp_path / "batch.log", env=_env({library.TASK_DELAY_ENV: "1.5"}))
+    try:
+        deadline = time.monotonic() + 60
+        while not (lib / "denim" / library.STAMP_NAME).exists():
+            assert proc.poll() is None and time.monotonic() < deadline, (tmp_path / "batch.log").read_text()
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGINT)
+        assert proc.wait(timeout=60) == 130, (tmp_path / "batch.log").read_text()
+    finally:
+        _stop(proc)
+    assert "interrupted" in (tmp_path / "batch.log").read_text()
+    entries = _entries(lib)  # the index was written on the way out, and it agrees with the folders
+    status = {n: e["status"] for n, e in entries.items()}
+    assert status["denim"] == "done" and "pending" in (status["felt"], status["silk"]), status
+    for name, entry in entries.items():
+        stamp = library.read_stamp(lib / name)
+        assert (stamp is not None and stamp["key"] == entry["key"]) == (entry["status"] == "done"), name
+        if entry["status"] == "pending":
+            assert not (lib / name).exists()
+
+    assert cli.main(["batch", *inputs, "-o", str(lib), "--workers", "1", "--models", str(models_dir),
+                     "--quiet"]) == 0
+    after = {n: e["status"] for n, e in _entries(lib).items()}
+    assert after == {n: "skipped" if s == "done" else "done" for n, s in status.items()}

@@ -70,8 +70,16 @@ def test_windows_are_a_partition_of_unity(length, tile):
 def test_small_image_gets_one_padded_tile():
     plan = plan_tiles((3, 5), receptive_field=RF, multiple=MULTIPLE, tile=1024)
     assert plan.count == 1
-    th, tw = plan.tile_shape
+    th, _tw = plan.tile_shape
     assert th % MULTIPLE == 0 and th >= 3 + 2 * plan.rows.halo and th < 1024  # shrunk to the image, not 1024
+
+
+def test_tile_shrinks_to_the_fewest_tiles_needed():
+    """4724 px (10 cm at 1200 PPI) with tiles of at most 1024: six per axis are needed either way, but 928 px
+    tiles run the network on 1.39x the scan's pixels where 1024 px tiles would need 1.69x."""
+    plan = plan_tiles((4724, 4724), receptive_field=110, multiple=8, tile=1024)
+    assert len(plan.rows.starts) == 6 and plan.rows.tile <= 1024
+    assert plan.processed_pixels / 4724**2 < 1.4
 
 
 def test_tile_grows_to_keep_valid_pixels():

@@ -393,13 +393,22 @@ def plan_jobs(inputs, library_dir, options: dict, models: dict):
             continue
         job = Job(name, str(path), digest, job_key(digest, options, models))
         jobs.append(job)
-        stamp = read_stamp(library_dir / name)
-        if stamp and stamp.get("key") == job.key and all((library_dir / f).exists() for f in stamp["files"].values()):
-            finished[name] = JobResult(
-                name, job.source, digest, job.key, "skipped", timings=stamp.get("timings", {}),
-                models=stamp.get("models", {}), files=stamp["files"], worker=stamp.get("worker"),
-            )
+        stamped = _stamped_result(library_dir, job, "skipped")
+        if stamped is not None:
+            finished[name] = stamped
     return sorted(jobs, key=lambda j: j.name), finished, unmatched
+
+
+def _stamped_result(library_dir: Path, job: Job, status: str) -> JobResult | None:
+    # the result a finished asset folder records, when its stamp has this job's key and its files are all there
+    stamp = read_stamp(library_dir / job.name)
+    if not stamp or stamp.get("key") != job.key:
+        return None
+    files = stamp.get("files") or {}
+    if not all((library_dir / f).exists() for f in files.values()):
+        return None
+    return JobResult(job.name, job.source, job.content_hash, job.key, status, timings=stamp.get("timings", {}),
+                     models=stamp.get("models", {}), files=files, worker=stamp.get("worker"))
 
 
 # -------------------------------------------------------------------------------------------------- the worker task
@@ -472,9 +481,15 @@ def run_job(spec: dict, convert_fn=None) -> dict:
         time.sleep(delay)
     base = dict(name=name, source=spec["source"], content_hash=spec["content_hash"], key=spec["key"],
                 worker=f"{socket.gethostname()}:{os.getpid()}")
+    threads = _task_threads(spec)
+    if threads is not None:
+        # OpenImageIO's pool (texture writing, resizing) defaults to every core: give it this task's share too
+        import OpenImageIO as oiio
+
+        oiio.attribute("threads", int(threads))
     try:
         try:
-            report = convert_fn(spec["source"], staging, name=name, threads=_task_threads(spec),
+            report = convert_fn(spec["source"], staging, name=name, threads=threads,
                                 models_dir=spec.get("models_dir"), **spec["options"])
         except UsdmatError as exc:
             return dict(base, status="failed", error=str(exc), error_type=type(exc).__name__)
@@ -617,7 +632,10 @@ def batch(inputs, library_dir, *, workers=None, scheduler=None, retries=1, threa
 
         def finish() -> BatchSummary:
             for job in todo:
-                results.setdefault(job.name, JobResult(job.name, job.source, job.content_hash, job.key, "pending"))
+                if job.name not in results:
+                    # after Ctrl-C a running task may still have placed its asset while the cluster shut down
+                    results[job.name] = _stamped_result(library_dir, job, "done") or JobResult(
+                        job.name, job.source, job.content_hash, job.key, "pending")
             summary = BatchSummary(library_dir, tuple(results[n] for n in sorted(results)), tuple(unmatched),
                                    time.perf_counter() - started, run["workers"], scheduler)
             index = library_index.write_index(library_dir, summary.results, batch_info={
@@ -690,6 +708,10 @@ def _run_on_dask(todo, results, *, library_dir, options, models, models_dir, wor
             client = Client(cluster)
         by_key: dict[str, Job] = {}
         attempts: dict[str, int] = {}
+        # largest scans first (longest-processing-time order): a big scan started last would leave the other
+        # workers idle while it runs alone
+        order = sorted(todo, key=lambda j: _size(j.source), reverse=True)
+        priority = {job.name: len(order) - i for i, job in enumerate(order)}
 
         def submit(job: Job):
             attempts[job.name] = attempts.get(job.name, 0) + 1
@@ -697,12 +719,12 @@ def _run_on_dask(todo, results, *, library_dir, options, models, models_dir, wor
                         library_dir=str(library_dir), options=options, models_dir=models_dir, models=models,
                         threads=threads, host_threads=host_threads)
             future = client.submit(run_job, spec, key=f"usdmat-{job.name}-{job.key[:12]}-{attempts[job.name]}",
-                                   retries=retries, pure=False)
+                                   retries=retries, pure=False, priority=priority[job.name])
             by_key[future.key] = job
             live[future.key] = future
             return future
 
-        pending = as_completed([submit(job) for job in todo])
+        pending = as_completed([submit(job) for job in order])
         for future in pending:
             job = by_key.pop(future.key)
             live.pop(future.key, None)
@@ -734,6 +756,13 @@ def _run_on_dask(todo, results, *, library_dir, options, models, models_dir, wor
             client.close()
         if cluster is not None:
             cluster.close()
+
+
+def _size(path: str) -> int:
+    try:
+        return os.stat(path).st_size
+    except OSError:
+        return 0
 
 
 def _connect(address: str):

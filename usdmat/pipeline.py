@@ -18,8 +18,15 @@ from pathlib import Path
 
 from usdmat.errors import InputError
 
-__all__ = ["convert", "decide_illumination", "default_name", "ILLUMINATION_CHOICES", "PROFILES", "SHADINGS",
-           "GEOMETRIES"]
+__all__ = [
+    "GEOMETRIES",
+    "ILLUMINATION_CHOICES",
+    "PROFILES",
+    "SHADINGS",
+    "convert",
+    "decide_illumination",
+    "default_name",
+]
 
 ILLUMINATION_CHOICES = ("auto", "directional", "diffuse")
 PROFILES = ("arkit", "full")

@@ -15,16 +15,32 @@ usdmat batch scans/ -o library/ --json > batch.json   # rerun: finished scans ar
 
 
 def _positive_int(text: str) -> int:
-    value = int(text)
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
     if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+        raise argparse.ArgumentTypeError(f"expected a number >= 1, got {value}")
     return value
 
 
 def _non_negative_int(text: str) -> int:
-    value = int(text)
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
     if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {value}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text}")
     return value
 
 
@@ -32,7 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("inputs", nargs="+", metavar="INPUT",
                         help="scan files, folders (searched recursively for .tif .tiff .png .jpg .jpeg .exr) "
                              "and glob patterns (quote them; ** recurses)")
-    parser.add_argument("-o", "--output", required=True, metavar="LIBRARY",
+    parser.add_argument("-o", "--out", required=True, metavar="LIBRARY",
                         help="library folder: one folder per asset, library.json and library.usda")
     cluster = parser.add_argument_group("cluster")
     cluster.add_argument("--workers", type=_positive_int, metavar="N",
@@ -46,16 +62,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                          help="scans converted at once per worker process (default 1); onnxruntime threads are "
                               "then cores // (workers x N)")
     conv = parser.add_argument_group("convert options (as `usdmat convert`; part of every job key)")
-    conv.add_argument("--ppi", type=float, help="pixels per inch, for scans whose files record none")
+    conv.add_argument("--ppi", type=_positive_float, help="scan resolution, for scans whose files record none")
     conv.add_argument("--illumination", choices=("auto", "directional", "diffuse"),
                       help="how the scans were lit (default auto); diffuse scans skip delighting")
     conv.add_argument("--profile", choices=("arkit", "full"), help="USDZ profile (default arkit)")
     conv.add_argument("--shading", choices=("openpbr", "standard_surface"),
                       help="MaterialX shading model (default openpbr)")
-    conv.add_argument("--geometry", help="preview geometry of the .usdz (default plane)")
-    conv.add_argument("--max-texture", type=_positive_int, metavar="PIXELS", help="cap on the textures' longest side")
-    conv.add_argument("--exr", action="store_true", default=None, help="also write a half-float EXR of all maps")
-    conv.add_argument("--models", metavar="DIR", help="folder holding delight.onnx and svbsdf.onnx")
+    conv.add_argument("--geometry", choices=("plane", "sphere", "cloth", "roll"),
+                      help="preview shape carried by each .usdz (default plane)")
+    conv.add_argument("--max-texture", type=_positive_int, metavar="N", help="largest texture edge in pixels")
+    conv.add_argument("--exr", action="store_true", default=None, help="also write the maps as one half-float EXR")
+    conv.add_argument("--no-coarse", action="store_true", default=None,
+                      help="skip delighting's multi-scale coarse pass")
+    conv.add_argument("--models", metavar="DIR", help="folder with delight.onnx and svbsdf.onnx "
+                      "(default: $USDMAT_MODELS, else the shipped models)")
     out = parser.add_argument_group("output")
     out.add_argument("--json", action="store_true", help="print the batch summary as JSON on stdout")
     out.add_argument("--quiet", action="store_true", help="no progress bar and no summary table")
@@ -66,6 +86,7 @@ def convert_options(args: argparse.Namespace) -> dict:
     given = {
         "ppi": args.ppi, "illumination": args.illumination, "profile": args.profile, "shading": args.shading,
         "geometry": args.geometry, "max_texture": args.max_texture, "exr": args.exr, "models_dir": args.models,
+        "coarse": False if args.no_coarse else None,
     }
     return {k: v for k, v in given.items() if v is not None}
 
@@ -96,7 +117,7 @@ def _print_table(summary) -> None:
 def run(args: argparse.Namespace) -> int:
     from usdmat.library import batch
 
-    summary = batch(args.inputs, args.output, workers=args.workers, scheduler=args.scheduler, retries=args.retries,
+    summary = batch(args.inputs, args.out, workers=args.workers, scheduler=args.scheduler, retries=args.retries,
                     threads_per_worker=args.threads_per_worker, progress=not (args.quiet or args.json),
                     **convert_options(args))
     if args.json:

@@ -138,9 +138,9 @@ def run(args: argparse.Namespace) -> int:
     from usdmat.pipeline import convert
 
     err_console = Console(stderr=True)
-    options = dict(name=args.name, ppi=args.ppi, illumination=args.illumination, profile=args.profile,
-                   shading=args.shading, geometry=args.geometry, max_texture=args.max_texture, exr=args.exr,
-                   threads=args.threads, models_dir=args.models, coarse=not args.no_coarse)
+    options = {"name": args.name, "ppi": args.ppi, "illumination": args.illumination, "profile": args.profile,
+                   "shading": args.shading, "geometry": args.geometry, "max_texture": args.max_texture, "exr": args.exr,
+                   "threads": args.threads, "models_dir": args.models, "coarse": not args.no_coarse}
     if args.quiet:
         report = convert(args.scan, args.out, **options)
     else:

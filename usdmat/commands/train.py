@@ -38,8 +38,13 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     """Run `usdmat train`; returns the exit code."""
+    import os
+
     from usdmat.errors import ConfigError
 
+    # Passive OpenMP waiting: on a machine shared with other jobs, spinning worker threads make every step several
+    # times slower (measured here: 5 s instead of 0.9 s for one U-Net step). Must be set before torch loads.
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     try:
         import torch  # noqa: F401
         import onnx  # noqa: F401

@@ -5,7 +5,7 @@ Nothing here is imported by `import usdmat`; onnxruntime is loaded by the first 
 
 from __future__ import annotations
 
-__all__ = ["delight", "estimate_svbsdf", "load_model", "DelitScan", "ModelInfo"]
+__all__ = ["DelitScan", "ModelInfo", "delight", "estimate_svbsdf", "load_model"]
 
 
 def __getattr__(name: str):

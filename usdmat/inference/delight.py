@@ -27,7 +27,7 @@ import numpy as np
 from usdmat.color import linear_to_srgb, srgb_to_linear
 from usdmat.errors import InputError
 
-__all__ = ["DelitScan", "delight", "encode_input", "coarse_factor_for", "MAX_COARSE_FACTOR"]
+__all__ = ["MAX_COARSE_FACTOR", "DelitScan", "coarse_factor_for", "delight", "encode_input"]
 
 #: the coarse pass never goes below 1/8 of the working resolution: beyond that the image is a few hundred pixels
 MAX_COARSE_FACTOR = 8
@@ -74,7 +74,7 @@ class DelitScan:
         return self.albedo.shape[:2]
 
     @classmethod
-    def from_scan(cls, scan, reason: str = "diffuse scan: already albedo-like") -> "DelitScan":
+    def from_scan(cls, scan, reason: str = "diffuse scan: already albedo-like") -> DelitScan:
         """Use a scan as it is (a dual-lamp diffuse scan needs no delighting, as in the paper)."""
         return cls(albedo=np.clip(scan.image, 0.0, 1.0), ppi=scan.ppi, source_scan_metadata=_scan_meta(scan),
                    details={"delighted": False, "reason": reason})

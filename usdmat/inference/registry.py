@@ -19,8 +19,17 @@ import numpy as np
 
 from usdmat.errors import ModelError
 
-__all__ = ["KINDS", "OUTPUT_CHANNELS", "ENV_VAR", "ModelInfo", "Model", "resolve_models_dir", "find_model", "read_info",
-           "load_model"]
+__all__ = [
+    "ENV_VAR",
+    "KINDS",
+    "OUTPUT_CHANNELS",
+    "Model",
+    "ModelInfo",
+    "find_model",
+    "load_model",
+    "read_info",
+    "resolve_models_dir",
+]
 
 #: model kinds and their file names
 KINDS = {"delight": "delight.onnx", "svbsdf": "svbsdf.onnx"}
@@ -188,19 +197,19 @@ def _check_metadata(kind: str, custom: dict, path: Path) -> dict:
         raise ModelError(f"{path}: metadata {_PREFIX}outputs is {outputs!r}; a {kind} model must declare {expected}")
     if not isinstance(trained, dict):
         raise ModelError(f"{path}: metadata {_PREFIX}trained must be a JSON object, got {meta['trained']!r}")
-    out = dict(
-        version=str(meta["version"]),
-        input_encoding="srgb",
-        input_mean=_json_vector(meta, "input_mean", path),
-        input_std=_json_vector(meta, "input_std", path, positive=True),
-        output_mean=_json_vector(meta, "output_mean", path) if kind == "delight" else None,
-        output_std=_json_vector(meta, "output_std", path, positive=True) if kind == "delight" else None,
-        ppi_range=(ppi[0], ppi[1]),
-        size_multiple=_positive_int(meta, "size_multiple", path),
-        receptive_field=_positive_int(meta, "receptive_field", path),
-        outputs=tuple(expected),
-        trained=trained,
-    )
+    out = {
+        "version": str(meta["version"]),
+        "input_encoding": "srgb",
+        "input_mean": _json_vector(meta, "input_mean", path),
+        "input_std": _json_vector(meta, "input_std", path, positive=True),
+        "output_mean": _json_vector(meta, "output_mean", path) if kind == "delight" else None,
+        "output_std": _json_vector(meta, "output_std", path, positive=True) if kind == "delight" else None,
+        "ppi_range": (ppi[0], ppi[1]),
+        "size_multiple": _positive_int(meta, "size_multiple", path),
+        "receptive_field": _positive_int(meta, "receptive_field", path),
+        "outputs": tuple(expected),
+        "trained": trained,
+    }
     return out
 
 

@@ -16,7 +16,7 @@ import numpy as np
 
 from usdmat.errors import InputError
 
-__all__ = ["target_ppi", "resampled_shape", "resample_image", "box_downsample", "upsample_add"]
+__all__ = ["box_downsample", "resample_image", "resampled_shape", "target_ppi", "upsample_add"]
 
 _BAND = 512  # rows per band: a 4724-wide float32 RGB band is ~29 MB
 
@@ -32,7 +32,7 @@ def target_ppi(ppi: float, ppi_range) -> float | None:
 def resampled_shape(shape, ppi: float, new_ppi: float) -> tuple[int, int]:
     """(H, W) of an image of `shape` at `ppi` resampled to `new_ppi` (at least 1x1)."""
     scale = float(new_ppi) / float(ppi)
-    return max(1, int(round(shape[0] * scale))), max(1, int(round(shape[1] * scale)))
+    return max(1, round(shape[0] * scale)), max(1, round(shape[1] * scale))
 
 
 def resample_image(image: np.ndarray, shape, *, filter: str = "triangle") -> np.ndarray:

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from usdmat.errors import InputError, ModelError
 
-__all__ = ["PREFERRED_PROVIDERS", "choose_providers", "default_threads", "get_session", "clear_cache", "cache_size"]
+__all__ = ["PREFERRED_PROVIDERS", "cache_size", "choose_providers", "clear_cache", "default_threads", "get_session"]
 
 #: accelerators in order of preference; only those onnxruntime reports as available are used
 PREFERRED_PROVIDERS = ("CUDAExecutionProvider", "DmlExecutionProvider", "CoreMLExecutionProvider")
@@ -111,6 +111,10 @@ def get_session(path, *, threads: int | None = None, providers=None):
         opts.inter_op_num_threads = 1
         opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
         opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        # no per-session arena: an arena keeps its high-water mark (about 1 GB for a small U-Net on a 1024² tile)
+        # for the session's lifetime, once per model; without it memory returns after every tile (measured: peak
+        # 0.68 GB instead of 1.05 GB for one session, same speed within the noise of this machine)
+        opts.enable_cpu_mem_arena = False
         opts.log_severity_level = 3  # onnxruntime's warnings about unused providers are noise for a user
         try:
             session = ort.InferenceSession(str(path), sess_options=opts, providers=list(chosen))

@@ -25,7 +25,7 @@ import numpy as np
 from usdmat.errors import InputError
 from usdmat.material import METRES_PER_INCH, Svbsdf, normal_from_xy
 
-__all__ = ["estimate_svbsdf", "decode_outputs", "OPACITY_LOGIT_THRESHOLD"]
+__all__ = ["OPACITY_LOGIT_THRESHOLD", "decode_outputs", "estimate_svbsdf"]
 
 #: opacity_logit above this is solid material; 0 is probability 0.5
 OPACITY_LOGIT_THRESHOLD = 0.0

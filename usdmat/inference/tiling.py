@@ -13,22 +13,32 @@ image can be cut into tiles that overlap by more than that field and stitched ba
   (sin² + cos² = 1, so the weights are a partition of unity), and even a network whose halo is too small changes
   smoothly instead of jumping at a tile edge.
 
-Tiles run one at a time and accumulate into float32 output and weight buffers of the image's size; peak memory is
-those buffers plus one tile's activations, whatever the image size.
+Tiles run one at a time and accumulate into float32 output buffers of the image's size (the blend weights sum to
+one, so no weight buffer is needed); peak memory is those buffers plus one tile's activations, whatever the image
+size. The tile size asked for is an upper bound: each axis uses the smallest tile that needs no more tiles.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Callable, Iterator
 
 import numpy as np
 
 from usdmat.errors import InputError, ModelError
 
-__all__ = ["DEFAULT_TILE", "DEFAULT_BLEND", "AxisPlan", "TilePlan", "plan_tiles", "reflect_indices",
-           "extract_tile", "run_tiled", "infer"]
+__all__ = [
+    "DEFAULT_BLEND",
+    "DEFAULT_TILE",
+    "AxisPlan",
+    "TilePlan",
+    "extract_tile",
+    "infer",
+    "plan_tiles",
+    "reflect_indices",
+    "run_tiled",
+]
 
 #: tile edge in pixels (before halo growth); 1024² keeps a small U-Net's activations to a few hundred MB
 DEFAULT_TILE = 1024
@@ -90,15 +100,28 @@ class AxisPlan:
         return w.astype(np.float32)
 
 
+def _tile_count(length: int, tile: int, halo: int, multiple: int, blend: int, left: int) -> tuple[int, int]:
+    """(tiles, span of the starts in units of the multiple) for tiles of size `tile` (>= 2 needed)."""
+    # the largest stride that still leaves `blend` pixels of valid overlap, in units of the multiple
+    stride_units = (tile - 2 * halo - blend) // multiple
+    span_units = -(-(length + halo - tile + left) // multiple)  # first start to last start
+    return 1 + -(-span_units // stride_units), span_units
+
+
 def _plan_axis(length: int, tile: int, halo: int, multiple: int, blend: int) -> AxisPlan:
     left = _round_up(halo, multiple)  # reflected context before pixel 0, aligned to the multiple
     single = _round_up(left + length + halo, multiple)
     if single <= tile:
         return AxisPlan(length, single, halo, (-left,))
-    # the largest stride that still leaves `blend` pixels of valid overlap, in units of the multiple
-    stride_units = (tile - 2 * halo - blend) // multiple
-    span_units = -(-(length + halo - tile + left) // multiple)  # first start to last start
-    count = 1 + -(-span_units // stride_units)
+    count, span_units = _tile_count(length, tile, halo, multiple, blend, left)
+    # `tile` is an upper bound: shrink it to the smallest size that needs no more tiles, so that the overlap and
+    # padding the network runs on is as small as the count allows (4724 px, 1024 max: 1.33x instead of 1.69x work)
+    lower = max(_round_up(2 * halo + blend + multiple, multiple), _round_up(single // count, multiple))
+    for smaller in range(lower, tile, multiple):
+        n, span = _tile_count(length, smaller, halo, multiple, blend, left)
+        if n <= count and span >= 1:
+            tile, span_units = smaller, span
+            break
     # spread the starts evenly: every overlap is at least the minimum, none is needlessly small
     starts = tuple(-left + multiple * round(k * span_units / (count - 1)) for k in range(count))
     return AxisPlan(length, tile, halo, starts)
@@ -158,7 +181,7 @@ def plan_tiles(shape, *, receptive_field: int, multiple: int = 1, tile: int = DE
     if multiple < 1 or blend < 1 or receptive_field < 1:
         raise InputError(f"tiling needs multiple >= 1, blend >= 1, receptive_field >= 1; got {multiple}, {blend}, "
                          f"{receptive_field}")
-    halo = int(math.ceil(receptive_field / 2)) if halo is None else int(halo)
+    halo = math.ceil(receptive_field / 2) if halo is None else int(halo)
     if halo < 0:
         raise InputError(f"halo must be >= 0, got {halo}")
     tile = max(_round_up(tile, multiple), _round_up(2 * halo + blend + multiple, multiple))
@@ -217,12 +240,11 @@ def run_tiled(
     if (plan.rows.length, plan.cols.length) != (h, w):
         raise InputError(f"tile plan is for {plan.rows.length}x{plan.cols.length}, image is {h}x{w}")
     th, tw = plan.tile_shape
+    # no weight buffer: the windows sum to 1 at every pixel (AxisPlan.window), so the weighted sum is the blend
     acc = {name: np.zeros((h, w, c), np.float32) for name, c in out_channels.items()}
-    weight = np.zeros((h, w), np.float32)
     row_windows = [plan.rows.window(i) for i in range(len(plan.rows.starts))]
     col_windows = [plan.cols.window(j) for j in range(len(plan.cols.starts))]
-    done, total = 0, plan.count
-    for i, j, y0, x0 in plan:
+    for done, (i, j, y0, x0) in enumerate(plan, start=1):
         tile = extract_tile(image, y0, x0, th, tw)
         batch = np.ascontiguousarray(tile.transpose(2, 0, 1)[None])
         del tile
@@ -238,16 +260,9 @@ def run_tiled(
                 raise ModelError(f"network output {name!r} has shape {got}, expected {(1, channels, th, tw)}")
             part = out[0, :, ly0:ly1, lx0:lx1] * win[None]
             acc[name][iy0:iy1, ix0:ix1] += part.transpose(1, 2, 0)
-        weight[iy0:iy1, ix0:ix1] += win
         del outputs
-        done += 1
         if progress is not None:
-            progress(done, total)
-    if not np.all(weight > 0):  # a planning bug, never a user error
-        raise RuntimeError("tile plan left pixels without weight")
-    for buf in acc.values():
-        for r0 in range(0, h, 1024):  # in place, in row bands, so no image-sized temporary appears
-            buf[r0:r0 + 1024] /= weight[r0:r0 + 1024, :, None]
+            progress(done, plan.count)
     return acc
 
 

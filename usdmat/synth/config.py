@@ -80,8 +80,8 @@ class ScannerConfig:
     cis_incidence_deg: tuple = (10.0, 30.0)
     ccd_lamp_distance_mm: tuple = (8.0, 20.0)
     cis_lamp_distance_mm: tuple = (2.0, 5.0)
-    ccd_beam_sigma_mm: tuple = (3.0, 8.0)
-    cis_beam_sigma_mm: tuple = (1.5, 4.0)
+    ccd_beam_sigma_mm: tuple = (2.5, 6.0)
+    cis_beam_sigma_mm: tuple = (1.0, 3.0)
     lamp_half_angle_deg: tuple = (2.0, 8.0)
     ambient: tuple = (0.0, 0.05)
     strip_along_x_probability: float = 0.8
@@ -173,8 +173,10 @@ class LayerConfig:
     albedo_range : (float, float)
         All albedos are clipped into this (no real material is a perfect black or white diffuser).
     specular_albedo_bound : float
-        Upper bound of the directional albedo of the S = 1 lobe (F0 = 0.04) for incidence up to 70 deg; the energy
-        budget enforced per pixel is max(A)·(1 + T) + S·bound <= 1 (a test integrates the lobe to check the bound).
+        Upper bound of the directional albedo of the S = 1 lobe (F0 = 0.04) for incidence up to 65 deg (about 0.10
+        there; a test integrates the lobe); the energy budget enforced per pixel is max(A)·(1 + T) + S·bound <= 1.
+        At more grazing incidence the lobe reflects more (Fresnel) while eq. (1)'s Lambert term does not give up
+        that energy: a limitation of the material model, not of the generator.
     hole_min_px : float
         Gaps narrower than this (pixels) are not resolved as holes: their light is folded into T.
     """
@@ -202,11 +204,13 @@ class LayerConfig:
 class PoolConfig:
     """How the real texture pool (``usdmat/synth/textures``) is mixed with the procedural families.
 
-    With the defaults and a pool split set, about 71 % of samples carry real statistics
-    (1 - (1 - 1/11)·(1 - 0.35)·(1 - 0.3·0.4)·(1 - 0.35) ≈ 0.66 before prints of procedural samples, see
-    ``docs``/README): the "real" family is drawn like any other, and a procedural sample takes its base colour from
-    a real photo with ``base_probability``, a real normal map as extra relief with ``relief_probability``, and a real
-    photo as its print with ``print_probability`` (when it is printed at all).
+    The mix ratio. With the defaults and a pool split set, the "real" family (photo + real relief) is drawn like
+    any other (1 in 11), and every other sample independently takes its base colour from a real photo
+    (``base_probability``), a real normal map as extra relief (``relief_probability``), and, when it is printed
+    (``LayerConfig.print_probability``), a real photo as the print (``print_probability``). So a sample carries real
+    statistics with probability 1 - (10/11)·(1 - 0.35)·(1 - 0.35)·(1 - 0.3·0.4) ≈ 0.66 (measured 0.64 over 300
+    seeds), and about a third of the training data stays purely procedural. ``params["material"]["real_statistics"]``
+    records which.
 
     Attributes
     ----------

@@ -137,20 +137,23 @@ def cell_noise(
     iv = np.floor(v).astype(np.int64)
     fu = (u - iu).astype(np.float32)
     fv = (v - iv).astype(np.float32)
-    f1 = np.full(u.shape, np.inf, np.float32)
-    f2 = np.full(u.shape, np.inf, np.float32)
-    best = np.zeros(u.shape, np.int64)
+    dist = np.empty((9,) + u.shape, np.float32)
+    cells = np.empty((9,) + u.shape, np.int64)
+    k = 0
     for dv in (-1, 0, 1):
+        cv = (iv + dv) % period
         for du in (-1, 0, 1):
             cu = (iu + du) % period
-            cv = (iv + dv) % period
-            px = du + table[0, cv, cu] - fu
-            py = dv + table[1, cv, cu] - fv
-            d = np.sqrt(px * px + py * py)
-            closer = d < f1
-            f2 = np.where(closer, f1, np.minimum(f2, d))
-            best = np.where(closer, cv * period + cu, best)
-            f1 = np.where(closer, d, f1)
+            cell = cv * period + cu
+            px = np.float32(du) + table[0].ravel()[cell] - fu
+            py = np.float32(dv) + table[1].ravel()[cell] - fv
+            dist[k] = px * px + py * py
+            cells[k] = cell
+            k += 1
+    nearest = np.argmin(dist, axis=0)
+    part = np.partition(dist, 1, axis=0)
+    f1, f2 = np.sqrt(part[0]), np.sqrt(part[1])
+    best = np.take_along_axis(cells, nearest[None], axis=0)[0]
     return f1, f2, best
 
 
@@ -247,7 +250,8 @@ def sample_bilinear(image: np.ndarray, rows: np.ndarray, cols: np.ndarray, lut: 
 
     Parameters
     ----------
-    image : (h, w) or (h, w, C) array (any dtype; computed in float32)
+    image : (h, w) or (C, h, w) array (any dtype; computed in float32). Multi-channel images are channels-first,
+        so every gather and blend is a fast 2-D operation.
     rows, cols : (H, W) float arrays, source pixel-centre coordinates
     lut : (256,) float32 or None
         For uint8 images: a per-code lookup (e.g. sRGB decoding) applied to each corner *before* interpolating,
@@ -255,9 +259,9 @@ def sample_bilinear(image: np.ndarray, rows: np.ndarray, cols: np.ndarray, lut: 
 
     Returns
     -------
-    (H, W) or (H, W, C) float32
+    (H, W) or (H, W, C) float32 (channels last, like every map)
     """
-    h, w = image.shape[:2]
+    h, w = image.shape[-2:]
 
     def reflect(idx, n):
         period = 2 * n
@@ -268,17 +272,19 @@ def sample_bilinear(image: np.ndarray, rows: np.ndarray, cols: np.ndarray, lut: 
     c0 = np.floor(cols).astype(np.int64)
     fr = (rows - r0).astype(np.float32)
     fc = (cols - c0).astype(np.float32)
-    ra, rb = reflect(r0, h), reflect(r0 + 1, h)
+    ra, rb = reflect(r0, h) * w, reflect(r0 + 1, h) * w
     ca, cb = reflect(c0, w), reflect(c0 + 1, w)
-    if image.ndim == 3:
-        fr, fc = fr[..., None], fc[..., None]
-    def get(r, c):
-        px = image[r, c]
-        return lut[px] if lut is not None else px.astype(np.float32)
-
-    top = get(ra, ca) * (1 - fc) + get(ra, cb) * fc
-    bottom = get(rb, ca) * (1 - fc) + get(rb, cb) * fc
-    return (top * (1 - fr) + bottom * fr).astype(np.float32)
+    corners = (ra + ca, ra + cb, rb + ca, rb + cb)
+    weights = ((1 - fr) * (1 - fc), (1 - fr) * fc, fr * (1 - fc), fr * fc)
+    planes = image.reshape(-1, h * w) if image.ndim == 3 else image.reshape(1, h * w)
+    out = np.empty(rows.shape + (planes.shape[0],), np.float32)
+    for ch, plane in enumerate(planes):
+        acc = np.zeros(rows.shape, np.float32)
+        for idx, wgt in zip(corners, weights):
+            px = plane[idx]
+            acc += (lut[px] if lut is not None else px.astype(np.float32)) * wgt
+        out[..., ch] = acc
+    return out if image.ndim == 3 else out[..., 0]
 
 
 def shift_rows(arr: np.ndarray, shift: float) -> np.ndarray:
@@ -296,25 +302,45 @@ def shift_rows(arr: np.ndarray, shift: float) -> np.ndarray:
     return arr[idx0] * (1 - frac) + arr[idx1] * frac
 
 
-def blur(arr: np.ndarray, sigma_rows: float, sigma_cols: float | None = None, *, mode: str = "reflect") -> np.ndarray:
-    """Separable Gaussian blur over the first two axes (channels, if any, untouched); float32."""
+def blur(arr: np.ndarray, sigma_rows: float, sigma_cols: float | None = None, *, mode: str = "reflect",
+         axes: tuple[int, int] = (0, 1)) -> np.ndarray:
+    """Separable Gaussian blur over two axes (rows, cols; default the first two), float32."""
     sigma_cols = sigma_rows if sigma_cols is None else sigma_cols
     out = np.asarray(arr, np.float32)
     if sigma_rows > 0.05:
-        out = ndimage.gaussian_filter1d(out, sigma_rows, axis=0, mode=mode, truncate=3.0)
+        out = ndimage.gaussian_filter1d(out, sigma_rows, axis=axes[0], mode=mode, truncate=3.0)
     if sigma_cols > 0.05:
-        out = ndimage.gaussian_filter1d(out, sigma_cols, axis=1, mode=mode, truncate=3.0)
+        out = ndimage.gaussian_filter1d(out, sigma_cols, axis=axes[1], mode=mode, truncate=3.0)
     return out.astype(np.float32, copy=False)
 
 
-def blur_wide(arr: np.ndarray, sigma: float) -> np.ndarray:
-    """Approximate Gaussian blur of the first two axes for large sigma: two box passes per axis
-    (box width sqrt(6 sigma² + 1), the same variance), O(1) per pixel whatever sigma; float32."""
+def _box(arr: np.ndarray, width: int, axis: int) -> np.ndarray:
+    """Box filter of odd ``width`` along ``axis`` with mirror-reflected borders, by a running sum."""
+    n = arr.shape[axis]
+    r = min(width // 2, n - 1)
+    width = 2 * r + 1
+
+    def sl(start, stop, step=1):
+        idx = [slice(None)] * arr.ndim
+        idx[axis] = slice(start, stop, step)
+        return tuple(idx)
+
+    head = arr[sl(0, r + 1)][sl(None, None, -1)]  # mirrored ("symmetric") borders
+    tail = arr[sl(n - r, n)][sl(None, None, -1)]
+    padded = np.concatenate([head, arr, tail], axis=axis)  # r + 1 before, r after
+    c = np.cumsum(padded, axis=axis, dtype=np.float32)
+    return (c[sl(width, width + n)] - c[sl(0, n)]) * np.float32(1.0 / width)
+
+
+def blur_wide(arr: np.ndarray, sigma: float, *, axes: tuple[int, int] = (0, 1)) -> np.ndarray:
+    """Approximate Gaussian blur for large sigma: two box passes per axis (odd width w with 2 (w² - 1) / 12 =
+    sigma², the same variance), O(1) per pixel whatever sigma (running sums); float32."""
     out = np.asarray(arr, np.float32)
     if sigma < 2.0:
-        return blur(out, sigma)
-    width = max(int(round(np.sqrt(6.0 * sigma * sigma + 1.0))), 1)
-    for axis in (0, 1):
+        return blur(out, sigma, axes=axes)
+    width = int(round(np.sqrt(6.0 * sigma * sigma + 1.0)))
+    width += 1 - width % 2
+    for axis in axes:
         for _ in range(2):
-            out = ndimage.uniform_filter1d(out, width, axis=axis, mode="reflect")
-    return out.astype(np.float32, copy=False)
+            out = _box(out, width, axis)
+    return out

@@ -117,9 +117,9 @@ def _decode(rel: str) -> np.ndarray:
     from PIL import Image  # Pillow: decoding only, once per file per process
 
     with Image.open(TEXTURE_DIR / rel) as im:
-        arr = np.asarray(im.convert("RGB"), dtype=np.uint8)
+        arr = np.ascontiguousarray(np.moveaxis(np.asarray(im.convert("RGB"), dtype=np.uint8), -1, 0))
     arr.setflags(write=False)
-    return arr
+    return arr  # (3, h, w): channels first for fast sampling
 
 
 def frankot_chellappa(normal: np.ndarray) -> np.ndarray:
@@ -154,7 +154,7 @@ def frankot_chellappa(normal: np.ndarray) -> np.ndarray:
 
 @functools.lru_cache(maxsize=None)
 def _relief(rel: str) -> np.ndarray:
-    n = _decode(rel).astype(np.float32) / 255.0 * 2.0 - 1.0
+    n = np.moveaxis(_decode(rel), 0, -1).astype(np.float32) / 255.0 * 2.0 - 1.0
     n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-6)
     h = frankot_chellappa(n)
     h.setflags(write=False)
@@ -221,7 +221,7 @@ class TexturePool:
         """
         rel = self.albedo_files[int(rng.integers(0, len(self.albedo_files)))]
         img = _decode(rel)
-        rows, cols, p = _coords(rng, shape, img.shape[:2], log_uniform(rng, self.config.zoom))
+        rows, cols, p = _coords(rng, shape, img.shape[1:], log_uniform(rng, self.config.zoom))
         rgb = sample_bilinear(img, rows, cols, lut=_SRGB_LUT)
         rgb, pj = _jitter_colour(rng, rgb, self.config)
         return np.clip(rgb, 0.01, 0.95).astype(np.float32), dict(p, file=rel, **pj)

@@ -18,7 +18,7 @@ from usdmat.synth.config import FAMILIES, PROCEDURAL_FAMILIES, SynthConfig
 from usdmat.synth.materials import MaterialSample, make_material
 from usdmat.synth.noise import log_uniform
 from usdmat.synth.pool import SPLITS, get_pool
-from usdmat.synth.scanner import draw_backing, draw_directional, draw_dual, render
+from usdmat.synth.scanner import draw_backing, draw_directional, draw_dual, render_cf
 from usdmat.synth.sensor import apply_sensor, draw_sensor, encode_only
 
 __all__ = ["SynthSample", "render_sample", "resolve_families", "check_size", "SYNTH_VERSION", "MIN_SIZE",
@@ -164,8 +164,10 @@ def render_sample(
             clean_mode = "diffuse_lit"
             illum_l = illum_d
     backing = draw_backing(rng_scan, cfg.scanner, mat.thickness)
-    lin_l = render(mat.svbsdf, mat.height, illum_l, backing, lid_blur_max_px=cfg.scanner.lid_light_blur_max_px)
-    lin_d = render(mat.svbsdf, mat.height, illum_d, backing, lid_blur_max_px=cfg.scanner.lid_light_blur_max_px)
+    albedo_cf = np.ascontiguousarray(np.moveaxis(mat.svbsdf.albedo, -1, 0))
+    lid_blur = cfg.scanner.lid_light_blur_max_px
+    lin_l = render_cf(mat.svbsdf, mat.height, illum_l, backing, albedo_cf=albedo_cf, lid_blur_max_px=lid_blur)
+    lin_d = render_cf(mat.svbsdf, mat.height, illum_d, backing, albedo_cf=albedo_cf, lid_blur_max_px=lid_blur)
 
     sensor = draw_sensor(rng_sensor, cfg.sensor, scan_axis=axis)
     n_elements = size

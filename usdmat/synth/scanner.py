@@ -28,10 +28,10 @@ import numpy as np
 from usdmat.material import Svbsdf, ggx_alpha, ggx_distribution, schlick_fresnel, smith_g1
 from usdmat.synth.config import ScannerConfig
 from usdmat.synth.layer import hsv_colour
-from usdmat.synth.noise import blur_wide, shift_rows, uniform
+from usdmat.synth.noise import blur_wide, uniform
 
 __all__ = ["Lamp", "Illumination", "Backing", "draw_directional", "draw_dual", "draw_backing", "render",
-           "shadow_visibility", "specular_toward_sensor"]
+           "render_cf", "shadow_visibility", "specular_toward_sensor"]
 
 
 @dataclass(frozen=True)
@@ -212,6 +212,77 @@ def specular_toward_sensor(n_plane: np.ndarray, n_z: np.ndarray, l_plane: np.nda
     return np.where(visible, spec, np.float32(0.0)).astype(np.float32)
 
 
+def _shift_away(arr: np.ndarray, lamp: Lamp, shift: float) -> np.ndarray:
+    """Move (C, H, W) content ``shift`` pixels along the light's travel direction (edges clamped, linear)."""
+    if abs(shift) < 1e-6:
+        return arr
+    axis = 1 if lamp.axis == "y" else 2
+    sign = lamp.side if lamp.axis == "y" else -lamp.side  # +1: light travels toward increasing index
+    n = arr.shape[axis]
+    s0 = int(np.floor(shift))
+    frac = np.float32(shift - s0)
+    k = np.arange(n)
+    a0 = np.take(arr, np.clip(k - sign * s0, 0, n - 1), axis=axis)
+    a1 = np.take(arr, np.clip(k - sign * (s0 + 1), 0, n - 1), axis=axis)
+    return a0 * (1 - frac) + a1 * frac
+
+
+def render_cf(material: Svbsdf, height: np.ndarray, illumination: Illumination, backing: Backing, *,
+              albedo_cf: np.ndarray | None = None, lid_blur_max_px: float = 12.0) -> np.ndarray:
+    """`render` in channels-first layout: returns (3, H, W) float32 (``albedo_cf``: the albedo as (3, H, W), to
+    skip the transpose when one material is rendered twice). Channels-first keeps every per-pixel broadcast a fast
+    inner loop, which is most of this simulator's speed."""
+    texel = material.texel_size
+    n = material.normal
+    a = np.ascontiguousarray(np.moveaxis(material.albedo, -1, 0)) if albedo_cf is None else albedo_cf
+    o = material.opacity
+    of = o.astype(np.float32)
+    gap = np.maximum(-np.asarray(height, np.float32), 0.0)
+    ta = a * (material.transmittance * of)  # T·A·O, (3, H, W)
+    passing = ta + (1.0 - of)  # fraction of light crossing the sheet plane
+    has_spec = illumination.specular_scale > 0 and float(material.specular.max()) > 0
+    e_sum = np.zeros(o.shape, np.float32)
+    s_sum = np.zeros(o.shape, np.float32)
+    back = None
+    lid = np.asarray(backing.albedo, np.float32)[:, None, None]
+    # the lid only shows where light can cross the sheet (holes, or T·A > 0)
+    lit_backing = bool(lid.max() > 0) and (not o.all() or float(ta.max()) > 1e-4)
+    sheet_gap = float(gap[o].mean()) if o.any() else 0.0
+    if lit_backing:
+        passing_spread = blur_wide(passing, min(backing.gap_m / texel, lid_blur_max_px), axes=(1, 2))
+        back = np.zeros(a.shape, np.float32)
+    n_z = n[..., 2]
+    for lamp in illumination.lamps:
+        l_plane, l_z, fall = _geometry(gap, lamp)
+        n_plane = n[..., 1] if lamp.axis == "y" else n[..., 0]
+        l_signed = l_plane * np.float32(lamp.side)
+        n_dot_l_raw = n_plane * l_signed + n_z * l_z
+        e = np.maximum(n_dot_l_raw, 0.0) * shadow_visibility(height, o, texel, lamp) * fall
+        e_sum += e
+        if has_spec:
+            fs = specular_toward_sensor(n_plane, n_z, np.broadcast_to(l_signed, gap.shape),
+                                        np.broadcast_to(l_z, gap.shape), n_dot_l_raw, material.roughness,
+                                        material.specular)
+            s_sum += np.float32(np.pi * illumination.specular_scale) * fs * e
+        if lit_backing:
+            # the ray reaching the lid point behind pixel p crossed the sheet nearer the lamp by (gap_lid - gap)·tan θ
+            shift = max(backing.gap_m - sheet_gap, 0.0) * np.tan(np.deg2rad(lamp.incidence_deg)) / texel
+            _, lz_lid, fall_lid = _geometry(backing.gap_m, lamp)
+            e0 = np.float32(fall_lid * lz_lid)  # flat lid: n·l = l_z
+            # holes see the lid directly; the sheet passes T·A of the lid light that reaches it from an area about
+            # the gap wide (blur and shift commute, so the blur is done once)
+            back += (lid * e0) * ((1.0 - of) * _shift_away(passing, lamp, shift)
+                                  + ta * _shift_away(passing_spread, lamp, shift))
+    k = np.float32(1.0 / len(illumination.lamps))
+    amb = np.float32(illumination.ambient)
+    out = a * (of * ((1 - amb) * k * e_sum + amb)) + of * ((1 - amb) * k) * s_sum
+    if back is not None:
+        out += ((1 - amb) * k) * back
+    if backing.room_level > 0:
+        out += np.float32(backing.room_level) * passing
+    return np.maximum(out, 0.0, out=out).astype(np.float32, copy=False)
+
+
 def render(material: Svbsdf, height: np.ndarray, illumination: Illumination, backing: Backing, *,
            lid_blur_max_px: float = 12.0) -> np.ndarray:
     """Calibrated linear scan of ``material`` (white Lambertian sheet on the glass = 1.0).
@@ -228,49 +299,5 @@ def render(material: Svbsdf, height: np.ndarray, illumination: Illumination, bac
     -------
     (H, W, 3) float32, linear, >= 0 (glints may exceed 1; the sensor clips)
     """
-    texel = material.texel_size
-    n = material.normal
-    a = material.albedo
-    o = material.opacity
-    o3 = o[..., None].astype(np.float32)
-    gap = np.maximum(-np.asarray(height, np.float32), 0.0)
-    ta = material.transmittance[..., None] * a * o3
-    passing = (1.0 - o3) + ta  # fraction of light crossing the sheet plane
-    has_spec = illumination.specular_scale > 0 and float(material.specular.max()) > 0
-    front = np.zeros(a.shape, np.float32)
-    back = np.zeros(a.shape, np.float32)
-    lid = np.asarray(backing.albedo, np.float32)
-    # the lid only shows where light can cross the sheet (holes, or T·A > 0)
-    lit_backing = bool(lid.max() > 0) and (not o.all() or float(ta.max()) > 1e-4)
-    sheet_gap = float(gap[o].mean()) if o.any() else 0.0
-    if lit_backing:
-        passing_spread = blur_wide(passing, min(backing.gap_m / texel, lid_blur_max_px))
-    for lamp in illumination.lamps:
-        l_plane, l_z, fall = _geometry(gap, lamp)
-        n_plane = n[..., 1] if lamp.axis == "y" else n[..., 0]
-        l_signed = l_plane * np.float32(lamp.side)
-        n_dot_l_raw = n_plane * l_signed + n[..., 2] * l_z
-        n_dot_l = np.maximum(n_dot_l_raw, 0.0)
-        e = n_dot_l * shadow_visibility(height, o, texel, lamp) * fall
-        reflect = a
-        if has_spec:
-            fs = specular_toward_sensor(n_plane, n[..., 2], np.broadcast_to(l_signed, gap.shape),
-                                        np.broadcast_to(l_z, gap.shape), n_dot_l_raw, material.roughness,
-                                        material.specular)
-            reflect = a + (np.float32(np.pi * illumination.specular_scale) * fs)[..., None]
-        front += reflect * e[..., None]
-        if lit_backing:
-            # the ray reaching the lid point behind pixel p crossed the sheet nearer the lamp by (gap_lid - gap)·tan θ
-            shift = max(backing.gap_m - sheet_gap, 0.0) * np.tan(np.deg2rad(lamp.incidence_deg)) / texel
-            _, lz_lid, fall_lid = _geometry(backing.gap_m, lamp)
-            e0 = np.float32(fall_lid * lz_lid)  # flat lid: n·l = l_z
-            e_lid = _from_frame(shift_rows(_to_frame(passing, lamp), shift), lamp) * e0
-            # light leaving the lid diffusely reaches the sheet from an area ~ the gap wide (blur and shift commute)
-            e_lid_spread = _from_frame(shift_rows(_to_frame(passing_spread, lamp), shift), lamp) * e0
-            back += lid * ((1.0 - o3) * e_lid + ta * e_lid_spread)
-    k = np.float32(1.0 / len(illumination.lamps))
-    amb = np.float32(illumination.ambient)
-    out = o3 * ((1 - amb) * k * front + amb * a) + (1 - amb) * k * back
-    if backing.room_level > 0:
-        out += np.float32(backing.room_level) * passing
-    return np.maximum(out, 0.0).astype(np.float32)
+    cf = render_cf(material, height, illumination, backing, lid_blur_max_px=lid_blur_max_px)
+    return np.ascontiguousarray(np.moveaxis(cf, 0, -1))

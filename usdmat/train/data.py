@@ -280,13 +280,19 @@ def _resolve(data, overrides: dict) -> dict:
     }
 
 
+def _with_maps(data, task: str) -> bool:
+    # Synthetic and synth-layout data always carry their maps, so one cached bank serves both tasks and every
+    # ablation row; real captures need maps only to train M_BSDF.
+    return data.source != "real" or task == "svbsdf"
+
+
 def bank_key(data, task: str, **overrides) -> str:
     """Digest of everything that decides a bank's content (augmentation settings excluded)."""
     fields = asdict(data)
     for k in ("rescale", "flips", "ppi_range", "workers", "cache", "val_count", "val_seed_offset",
               "input", "delight_model", "bank_count", "seed_offset", "pool_split", "clean_fraction"):
         fields.pop(k, None)
-    fields |= {"task_maps": task == "svbsdf"} | _resolve(data, overrides)
+    fields |= {"maps": _with_maps(data, task)} | _resolve(data, overrides)
     return hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -297,7 +303,7 @@ def build_bank(data, task: str, *, progress=None, **overrides) -> Bank:
     other seeds, the held-out pool split. `progress(done, total)` is called while rendering.
     """
     r = _resolve(data, overrides)
-    with_maps = task == "svbsdf"
+    with_maps = _with_maps(data, task)
     key = bank_key(data, task, **overrides)
     if data.source == "synth":
         arrays = _render_bank(r["count"], r["seed_offset"], data, with_maps, r["pool_split"], r["clean_fraction"],

@@ -9,7 +9,9 @@ H and W are dynamic (multiples of the size multiple); the batch is dynamic too.
 from __future__ import annotations
 
 import json
+import logging
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -88,9 +90,18 @@ def export_onnx(net: nn.Module, kind: str, path, *, metadata: dict[str, str], tr
     dynamic = {"image": {0: torch.export.Dim("batch", min=1, max=1024), 2: multiple * h, 3: multiple * w}}
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    with torch.no_grad():
-        program = torch.onnx.export(wrapper, (x,), input_names=["image"], output_names=list(OUTPUTS[kind]),
-                                    dynamic_shapes=dynamic, dynamo=True, verbose=False)
+    # The exporter logs a warning per missing torchvision op and a deprecation from torch.export internals;
+    # neither concerns these models, and they would bury the training summary.
+    quiet = logging.getLogger("torch.onnx")
+    level = quiet.level
+    quiet.setLevel(logging.ERROR)
+    try:
+        with torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)
+            program = torch.onnx.export(wrapper, (x,), input_names=["image"], output_names=list(OUTPUTS[kind]),
+                                        dynamic_shapes=dynamic, dynamo=True, verbose=False)
+    finally:
+        quiet.setLevel(level)
     model = program.model_proto
     del model.metadata_props[:]
     for key, value in metadata.items():

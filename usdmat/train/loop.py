@@ -101,6 +101,7 @@ class Trainer:
         self.elapsed = 0.0  # training seconds over all sessions of this run
         self.last: dict[str, float] = {}
         self.last_val: dict[str, float] = {}
+        self._val_step = -1
 
     # ------------------------------------------------------------------ hooks for subclasses
     def prepare_data(self) -> None:
@@ -284,7 +285,7 @@ class Trainer:
         finally:
             if bar is not None:
                 bar.stop()
-        if self.val_bank is not None:
+        if self.val_bank is not None and self._val_step != self.step:
             self._run_validation()
         self.save_checkpoint()
         files = self.export()
@@ -300,6 +301,7 @@ class Trainer:
             m.eval()
         with torch.no_grad():
             self.last_val = self.validate()
+        self._val_step = self.step
         self._write_log({"step": self.step, "time": round(self.elapsed, 2), "val": self.last_val})
         self.log(f"val @ {self.step}: " + " ".join(f"{k}={v:.4g}" for k, v in self.last_val.items()))
 

@@ -349,8 +349,8 @@ def receptive_field(module: nn.Module, size: int = 512) -> int:
     out = probe(x)
     if isinstance(out, dict):
         out = torch.cat(list(out.values()), dim=1)
-    c = size // 2
-    out[0, :, c, c].sum().backward()
+    cy, cx = out.shape[-2] // 2, out.shape[-1] // 2  # the output's centre (strided probes are smaller)
+    out[0, :, cy, cx].sum().backward()
     mask = x.grad.abs().sum(dim=(0, 1)) > 0
     rows = torch.nonzero(mask.any(dim=1)).flatten()
     cols = torch.nonzero(mask.any(dim=0)).flatten()

@@ -1,0 +1,78 @@
+"""`usdmat eval` on a tiny synth dataset with tiny exported models: both tables print, --json parses, and an
+identity-initialised delight model (which must change nothing) scores exactly like "no delighting"."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("usdmat.synth.dataset")
+
+from usdmat.cli import main  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    from usdmat.synth.dataset import write_dataset
+    from usdmat.train.export import export_onnx, measured_receptive_field, model_metadata
+    from usdmat.train.networks import ResidualUNet, SvbsdfNet
+
+    root = tmp_path_factory.mktemp("eval")
+    write_dataset(root / "data", count=2, size=64, seed=7_000_000, pool_split="val")
+    models = root / "models"
+    torch.manual_seed(0)
+    stats_l, stats_d = ([0.45, 0.42, 0.40], [0.20, 0.21, 0.22]), ([0.50, 0.47, 0.44], [0.18, 0.19, 0.20])
+    # identity residual (see usdmat.train.networks.ResidualUNet): destd_d(x + r) = destd_l(x) with a zero head
+    scale = tuple(a / b - 1 for a, b in zip(stats_l[1], stats_d[1]))
+    shift = tuple((a - b) / c for a, b, c in zip(stats_l[0], stats_d[0], stats_d[1]))
+    nets = {"delight": ResidualUNet(base=4, depth=2, max_width=8, identity_scale=scale, identity_shift=shift,
+                                    identity_init=True),
+            "svbsdf": SvbsdfNet(base=4, depth=2, max_width=8)}
+    for kind, net in nets.items():
+        meta = model_metadata(kind, version="test", input_stats=stats_l if kind == "delight" else stats_d,
+                              output_stats=stats_d, ppi_range=(300, 1200), size_multiple=net.size_multiple,
+                              rf=measured_receptive_field(net), trained={"steps": 0})
+        export_onnx(net.eval(), kind, models / f"{kind}.onnx", metadata=meta)
+    return root / "data", models
+
+
+def test_eval_prints_both_tables(setup, capsys):
+    data, models = setup
+    assert main(["eval", str(data), "--models", str(models)]) == 0
+    out = capsys.readouterr().out
+    assert "Table 1: delighting" in out and "Table 2: SVBSDF" in out
+    for row in ("no delighting", "delight", "opaque + no delighting", "delight + svbsdf", "diffuse input"):
+        assert row in out
+    assert "unavailable" in out  # LPIPS
+    assert "made worse than no delighting" in out
+
+
+def test_eval_json_and_do_no_harm(setup, capsys):
+    data, models = setup
+    assert main(["eval", str(data), "--models", str(models), "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["count"] == 2
+    rows = result["delighting"]["rows"]
+    assert set(rows) == {"no delighting", "delight"}
+    assert rows["delight"]["LPIPS"] is None
+    # the identity-initialised model returns its input: same PSNR as no delighting, no scan made worse
+    assert math.isclose(rows["delight"]["PSNR"], rows["no delighting"]["PSNR"], abs_tol=0.05)
+    assert abs(result["delighting"]["psnr_gain_db"]) < 0.05
+    assert result["delighting"]["worse_than_no_delighting"]["count"] == 0
+    s = result["svbsdf"]["rows"]
+    assert set(s) == {"diffuse input", "no delighting", "opaque", "opaque + no delighting", "delight + svbsdf"}
+    for row in s.values():
+        assert {"L1_A", "angular_N", "jaccard_O", "L_BRDF", "L_BTDF", "L_BSDF"} <= set(row)
+    # "opaque" forces T = 0: its L_BTDF equals the ground truth's mean T·A·O, independent of the estimate
+    assert s["opaque"]["L_BTDF"] == pytest.approx(s["opaque + no delighting"]["L_BTDF"], rel=1e-6)
+    assert "L_BSDF_reduction_vs_opaque_no_delighting" in result["svbsdf"]
+
+
+def test_eval_errors(setup, tmp_path, capsys):
+    data, _ = setup
+    assert main(["eval", str(data), "--models", str(tmp_path)]) == 3  # ModelError: no models there
+    assert "no delight.onnx or svbsdf.onnx" in capsys.readouterr().err
+    assert main(["eval", str(tmp_path / "missing"), "--models", str(setup[1])]) == 2

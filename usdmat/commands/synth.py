@@ -1,0 +1,83 @@
+"""`usdmat synth`: render synthetic flatbed scans (I_l, I_d and ground-truth maps) to a dataset folder, or a contact
+sheet PNG with --preview."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+HELP = "render synthetic flatbed scans (training data) to a dataset folder, or a contact sheet with --preview"
+EXAMPLE = """
+usdmat synth -o data/synth_train --count 1000 --size 256 --seed 0
+usdmat synth -o data/real_val --count 200 --seed 1 --pool val
+usdmat synth -o data/clean --count 200 --seed 2 --pool val --clean
+usdmat synth --preview -o docs/synth_preview.png --count 10 --seed 3
+"""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("-o", "--output", required=True,
+                        help="dataset folder to write (replaced atomically), or the PNG path with --preview")
+    parser.add_argument("--count", type=int, default=100, help="number of samples (default 100)")
+    parser.add_argument("--size", type=int, default=256, help="pixels per side, 16-4096 (default 256)")
+    parser.add_argument("--seed", type=int, default=0, help="dataset seed (default 0); same seed, same bytes")
+    parser.add_argument("--families", nargs="+", metavar="FAMILY", default=None,
+                        help="restrict to these material families (default: all; 'real' needs the pool)")
+    parser.add_argument("--ppi", type=float, default=None, help="fixed PPI (default: drawn in 300-1200)")
+    parser.add_argument("--pool", choices=("train", "val", "none"), default="train",
+                        help="side of the real texture pool's split to use, or none for procedural only "
+                             "(default train; use val for the held-out real-texture validation set)")
+    parser.add_argument("--clean", action="store_true",
+                        help="render the 'clean' set: scans that need no delighting (flat matte or diffuse-lit)")
+    parser.add_argument("--preview", action="store_true",
+                        help="write a contact sheet PNG (I_l, I_d and every map per row) to -o instead of a dataset")
+    parser.add_argument("--tile", type=int, default=160, help="contact sheet tile size in pixels (default 160)")
+    parser.add_argument("--quiet", action="store_true", help="no progress output")
+
+
+def run(args: argparse.Namespace) -> int:
+    from usdmat.errors import InputError
+    from usdmat.synth import FAMILIES
+    from usdmat.synth.dataset import sample_seed, write_dataset
+    from usdmat.synth.render import render_sample
+
+    pool = None if args.pool == "none" else args.pool
+    if args.families:
+        unknown = [f for f in args.families if f not in FAMILIES]
+        if unknown:
+            raise InputError(f"unknown famil{'y' if len(unknown) == 1 else 'ies'} {', '.join(unknown)}; "
+                             f"choose from {', '.join(FAMILIES)}")
+    if args.count < 1:
+        raise InputError(f"--count must be at least 1, got {args.count}")
+
+    def progress(done: int, total: int) -> None:
+        if not args.quiet and (done == total or done % max(total // 20, 1) == 0):
+            print(f"\rusdmat synth: {done}/{total}", end="\n" if done == total else "", file=sys.stderr, flush=True)
+
+    if args.preview:
+        from usdmat.synth.preview import write_contact_sheet
+
+        if not args.output.lower().endswith(".png"):
+            raise InputError(f"--preview writes a PNG: -o must end in .png, got {args.output!r}")
+        if not 16 <= args.tile <= 1024:
+            raise InputError(f"--tile must be between 16 and 1024, got {args.tile}")
+        samples = []
+        families = args.families
+        for i in range(args.count):
+            # cycle through the families so a short sheet shows each of them
+            fam = families if families else [FAMILIES[i % len(FAMILIES)] if pool else
+                                             [f for f in FAMILIES if f != "real"][i % (len(FAMILIES) - 1)]]
+            samples.append(render_sample(sample_seed(args.seed, i), args.size, families=fam, ppi=args.ppi,
+                                         pool_split=pool, clean=args.clean))
+            progress(i + 1, args.count)
+        write_contact_sheet(args.output, samples, tile=args.tile)
+        if not args.quiet:
+            print(f"usdmat synth: wrote {args.output} ({args.count} rows)", file=sys.stderr)
+        return 0
+
+    index = write_dataset(args.output, args.count, args.size, args.seed, args.families, ppi=args.ppi,
+                          pool_split=pool, clean=args.clean, progress=progress)
+    if not args.quiet:
+        print(f"usdmat synth: wrote {index['count']} samples of {index['size']} px to {args.output}",
+              file=sys.stderr)
+    return 0
