@@ -58,7 +58,7 @@ def choose_models(work: Path) -> tuple[str | None, str]:
     if all((shipped / f).is_file() for f in KINDS.values()):
         return None, f"shipped models ({shipped})"
     sys.path.insert(0, str(REPO / "tests"))
-    import onnx_fixtures  # noqa: E402 - test helpers, only when no shipped models exist
+    import onnx_fixtures
 
     folder = work / "models"
     folder.mkdir()

@@ -13,10 +13,10 @@ import os
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
     os.environ[_var] = "1"  # one core, before numpy is imported
 
-import argparse  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
+import argparse
+import sys
+import time
+from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without installing
 
@@ -34,7 +34,8 @@ def main() -> int:
 
     pool = None if args.pool == "none" else args.pool
     t0 = time.perf_counter()
-    warm(pool)  # decoding and integrating the pool happen once per process; not what we time
+    if pool is not None:
+        warm(pool)  # decoding and integrating the pool happen once per process; not what we time
     render_sample(0, 64, pool_split=pool)
     print(f"pool warm-up (once per process): {time.perf_counter() - t0:.2f} s")
     for size in args.sizes:

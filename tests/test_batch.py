@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 
 from usdmat import library, library_index
-from usdmat.errors import ConfigError, InputError
+from usdmat.errors import ConfigError, InputError, ModelError
 
 REPO = Path(__file__).resolve().parent.parent
 SCHEMA = json.loads((REPO / "schemas" / "library.schema.json").read_text(encoding="utf-8"))
@@ -91,12 +91,22 @@ def fake_convert(source, out_dir, *, name=None, threads=None, models_dir=None, *
 
 
 def _spec(library_dir: Path, source: Path, name: str, key: str = "0" * 64) -> dict:
-    return dict(name=name, source=str(source), content_hash=library.content_hash(source), key=key,
-                library_dir=str(library_dir), options={"profile": "arkit"}, models_dir=None, models={},
-                threads=1, host_threads={})
+    return {"name": name, "source": str(source), "content_hash": library.content_hash(source), "key": key,
+                "library_dir": str(library_dir), "options": {"profile": "arkit"}, "models_dir": None, "models": {},
+                "threads": 1, "host_threads": {}}
 
 
-# ------------------------------------------------------------------------------------- planning (no Dask, no models)
+@pytest.fixture(scope="module")
+def models_dir(tmp_path_factory):
+    import onnx_fixtures
+
+    folder = tmp_path_factory.mktemp("models")
+    onnx_fixtures.delight_model(folder)
+    onnx_fixtures.svbsdf_model(folder)
+    return folder
+
+
+# ------------------------------------------------------------------------------------- planning (no Dask)
 
 
 def test_expand_inputs_folders_globs_files_and_misses(tmp_path):
@@ -137,7 +147,24 @@ def test_job_key_changes_with_content_options_and_models_only():
     assert library.job_key("c" * 64, {"ppi": 300, "profile": "arkit"}, {**models, "svbsdf": "sha256:cc"}) != key
 
 
-def test_batch_rejects_bad_arguments_and_empty_inputs(tmp_path):
+def test_plan_skips_only_assets_stamped_with_the_same_key(tmp_path):
+    lib = tmp_path / "lib"
+    src = _scan(tmp_path / "scans" / "a.png", 0)
+    models = {"delight": "sha256:aa", "svbsdf": "sha256:bb"}
+    options = {"profile": "arkit", "max_texture": None}
+    jobs, finished, _ = library.plan_jobs([tmp_path / "scans"], lib, options, models)
+    assert [j.name for j in jobs] == ["a"] and finished == {}
+    library.run_job(_spec(lib, src, "a", key=jobs[0].key), convert_fn=fake_convert)
+    _, finished, _ = library.plan_jobs([tmp_path / "scans"], lib, options, models)
+    assert finished["a"].status == "skipped" and finished["a"].files["usda"] == "a/a.usda"
+    # another option value, other models or a missing file: the asset is converted again
+    assert library.plan_jobs([src], lib, {**options, "max_texture": 32}, models)[1] == {}
+    assert library.plan_jobs([src], lib, options, {**models, "svbsdf": "sha256:cc"})[1] == {}
+    (lib / "a" / "thumbnail.png").unlink()
+    assert library.plan_jobs([src], lib, options, models)[1] == {}
+
+
+def test_batch_rejects_bad_arguments_missing_models_and_empty_inputs(tmp_path, models_dir):
     with pytest.raises(ConfigError, match="workers"):
         library.batch([tmp_path], tmp_path / "lib", workers=0, progress=False)
     with pytest.raises(ConfigError, match="retries"):
@@ -145,18 +172,27 @@ def test_batch_rejects_bad_arguments_and_empty_inputs(tmp_path):
     with pytest.raises(ConfigError, match="unknown convert option"):
         library.batch([tmp_path], tmp_path / "lib", colour="red", progress=False)
     (tmp_path / "empty").mkdir()
+    # one ModelError up front, not one failure per scan
+    with pytest.raises(ModelError, match="no svbsdf model"):
+        library.batch([tmp_path], tmp_path / "lib", models_dir=tmp_path / "empty", progress=False)
     with pytest.raises(InputError, match="no scans to convert.*holds no scan files"):
-        library.batch([tmp_path / "empty"], tmp_path / "lib", progress=False)
+        library.batch([tmp_path / "empty"], tmp_path / "lib", models_dir=models_dir, progress=False)
+    assert not list((tmp_path / "lib").glob("*.json"))
 
 
-def test_second_batch_on_a_library_is_refused_while_one_runs(tmp_path):
+def test_second_batch_on_a_library_is_refused_while_one_runs(tmp_path, models_dir):
     lib = tmp_path / "lib"
     lib.mkdir()
     # the lock names a live process (this one): a concurrent batch would interleave writes
     (lib / ".usdmat-batch.lock").write_text(f"{socket.gethostname()}:{os.getpid()}")
     _scan(tmp_path / "a.png", 0)
     with pytest.raises(ConfigError, match="another usdmat batch"):
-        library.batch([tmp_path / "a.png"], lib, progress=False)
+        library.batch([tmp_path / "a.png"], lib, models_dir=models_dir, progress=False)
+    # a lock left by a process that is gone is taken over (checked here without running the batch)
+    (lib / ".usdmat-batch.lock").write_text(f"{socket.gethostname()}:999999999")
+    with library._LibraryLock(lib):
+        assert (lib / ".usdmat-batch.lock").read_text().endswith(f":{os.getpid()}")
+    assert not (lib / ".usdmat-batch.lock").exists()
 
 
 # ----------------------------------------------------------------------------------- the worker task (fake convert)
@@ -248,16 +284,6 @@ def test_index_lists_every_asset_and_the_usd_layer_composes(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def models_dir(tmp_path_factory):
-    import onnx_fixtures
-
-    folder = tmp_path_factory.mktemp("models")
-    onnx_fixtures.delight_model(folder)
-    onnx_fixtures.svbsdf_model(folder)
-    return folder
-
-
-@pytest.fixture(scope="module")
 def mixed_inputs(tmp_path_factory):
     """Two good 64x64 scans, a truncated PNG and a text file renamed .png, in one folder."""
     folder = tmp_path_factory.mktemp("scans")
@@ -330,11 +356,6 @@ def test_local_cluster_batch_records_good_and_bad_inputs_and_a_rerun_skips(local
     _same_library(entries, _entries(lib))
     assert not (lib / library.STAGING_DIR).exists()
 
-    # a changed option is a different job: that scan is converted again, the rest of the library stays listed
-    third = library.batch([mixed_inputs / "denim.png"], lib, models_dir=models_dir, max_texture=32, progress=False)
-    assert [(r.name, r.status) for r in third.results] == [("denim", "done")]
-    assert library.read_stamp(lib / "denim")["key"] != entries["denim"]["key"]
-    assert sorted(_entries(lib)) == ["denim", "felt"]
 
 
 def _free_port() -> int:
@@ -366,11 +387,14 @@ def _env(extra=None) -> dict:
 
 @pytest.fixture(scope="module")
 def scheduler(tmp_path_factory):
-    """A `dask scheduler` process on 127.0.0.1 at a free port, without dashboard."""
+    """A `dask scheduler` process on 127.0.0.1 at a free port, without dashboard, that gives up on a task whose
+    worker dies (allowed-failures 0)."""
     logs = tmp_path_factory.mktemp("dask")
     port = _free_port()
+    # allowed-failures 0: the first worker death of a task already raises KilledWorker in the client, so the
+    # kill test goes through usdmat's own re-submission (Dask's rescheduling would hide it)
     proc = _start(["dask", "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
-                  logs / "scheduler.log", env=_env())
+                  logs / "scheduler.log", env=_env({"DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES": "0"}))
     address = f"tcp://127.0.0.1:{port}"
     deadline = time.monotonic() + 30
     while True:
@@ -431,7 +455,7 @@ def test_worker_killed_mid_task_loses_nothing(tmp_path, mixed_inputs, models_dir
 
     worker_factory({library.TASK_DELAY_ENV: "2"})
     lib = tmp_path / "lib"
-    inputs = [mixed_inputs / "denim.png", mixed_inputs / "sub" / "felt.png"]
+    inputs = [mixed_inputs / "denim.png"]
     outcome = {}
     runner = threading.Thread(target=lambda: outcome.update(summary=library.batch(
         inputs, lib, scheduler=scheduler, models_dir=models_dir, progress=False)), daemon=True)
@@ -440,29 +464,28 @@ def test_worker_killed_mid_task_loses_nothing(tmp_path, mixed_inputs, models_dir
     while not (started := list((lib / library.STAGING_DIR).glob("*"))):  # a task is inside its deliberate delay
         assert time.monotonic() < deadline and runner.is_alive(), "no task started"
         time.sleep(0.05)
-    victim = started[0].name.rsplit("-", 1)[0]
     with Client(scheduler, timeout="20s") as client:
         pids = client.run(os.getpid)
     assert len(pids) == 1
     killed = next(iter(pids.values()))
     os.kill(killed, signal.SIGKILL)  # the worker process, not its nanny: the nanny starts a new one
-    assert not (lib / "denim").exists() and not (lib / "felt").exists()  # a killed task leaves nothing finished
+    assert not (lib / "denim").exists()  # a killed task leaves nothing that looks finished
     runner.join(timeout=120)
     assert not runner.is_alive(), "the batch did not finish after the worker was killed"
-    summary = outcome["summary"]
-    assert {r.name: r.status for r in summary.results} == {"denim": "done", "felt": "done"}
-    by_name = {r.name: r for r in summary.results}
-    assert not by_name[victim].worker.endswith(f":{killed}")  # the killed task ran again, on the new worker
-    assert all(library.read_stamp(lib / n)["key"] == r.key for n, r in zip(("denim", "felt"), summary.results))
-    assert not (lib / library.STAGING_DIR).exists()
-    _assert_library_usda_composes(lib, ["denim", "felt"])
+    (result,) = outcome["summary"].results
+    assert result.status == "done", result.error
+    assert result.attempts == 2  # KilledWorker, then batch() submitted it again (retries=1)
+    assert not result.worker.endswith(f":{killed}")  # on the nanny's new worker process
+    assert library.read_stamp(lib / "denim")["key"] == result.key
+    assert not (lib / library.STAGING_DIR).exists()  # the killed attempt's staging folder is gone too
+    _assert_library_usda_composes(lib, ["denim"])
 
 
 def test_ctrl_c_cancels_cleanly_and_a_rerun_resumes(tmp_path, mixed_inputs, models_dir):
     """`usdmat batch` in its own process group gets SIGINT (what a terminal's Ctrl-C sends) after the first asset.
 
     With one single-threaded worker, one of the two other scans is converting at that moment (it may still finish
-    while the cluster shuts down) and the other has not started: it must come out "pending", and the rerun does it.
+    while the cluster shuts down) and the last has not started: it must come out "pending", and the rerun does it.
     """
     from usdmat import cli
 
@@ -471,10 +494,10 @@ def test_ctrl_c_cancels_cleanly_and_a_rerun_resumes(tmp_path, mixed_inputs, mode
               str(_scan(tmp_path / "silk.png", 3))]
     cmd = [sys.executable, "-m", "usdmat", "batch", *inputs, "-o", str(lib), "--workers", "1",
            "--models", str(models_dir), "--quiet"]
-    proc = _start(cmd, tmp_path / "batch.log", env=_env({library.TASK_DELAY_ENV: "1.5"}))
+    proc = _start(cmd, tmp_path / "batch.log", env=_env({library.TASK_DELAY_ENV: "1"}))
     try:
         deadline = time.monotonic() + 60
-        while not (lib / "denim" / library.STAMP_NAME).exists():
+        while not (first := [p.parent.name for p in lib.glob(f"*/{library.STAMP_NAME}")]):
             assert proc.poll() is None and time.monotonic() < deadline, (tmp_path / "batch.log").read_text()
             time.sleep(0.05)
         os.killpg(proc.pid, signal.SIGINT)
@@ -484,7 +507,7 @@ def test_ctrl_c_cancels_cleanly_and_a_rerun_resumes(tmp_path, mixed_inputs, mode
     assert "interrupted" in (tmp_path / "batch.log").read_text()
     entries = _entries(lib)  # the index was written on the way out, and it agrees with the folders
     status = {n: e["status"] for n, e in entries.items()}
-    assert status["denim"] == "done" and "pending" in (status["felt"], status["silk"]), status
+    assert status[first[0]] == "done" and list(status.values()).count("pending") >= 1, status
     for name, entry in entries.items():
         stamp = library.read_stamp(lib / name)
         assert (stamp is not None and stamp["key"] == entry["key"]) == (entry["status"] == "done"), name

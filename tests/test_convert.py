@@ -225,3 +225,17 @@ def test_cli_failures_exit_non_zero_with_a_message(tmp_path, scan_file, capsys, 
                      str(tmp_path / "m"), "--quiet"])
     assert code == InputError.exit_code
     assert not (tmp_path / "out").exists()
+
+
+def test_convert_never_imports_torch(models, tmp_path):
+    """The runtime path stays torch-free (ARCHITECTURE section 7); checked in a fresh interpreter."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, numpy as np; from usdmat import Scan, convert; "
+        f"convert(Scan(image=np.full((20, 20, 3), 0.5, np.float32), ppi=600), {str(tmp_path)!r}, name='t', "
+        f"models_dir={str(models)!r}, threads=1); print('torch' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip().splitlines()[-1] == "False"

@@ -8,8 +8,8 @@ from pathlib import Path
 import jsonschema
 import numpy as np
 import pytest
-
 from conftest import TOL, assert_close
+
 from usdmat.cli import main
 from usdmat.errors import InputError
 from usdmat.synth import render_sample
@@ -69,9 +69,9 @@ def test_same_seed_same_bytes(tmp_path, dataset):
 
 
 def test_bad_dataset_arguments(tmp_path):
-    for kwargs, match in ((dict(count=0), "count"), (dict(size=7), "size"), (dict(families=["tweed"]), "tweed"),
-                          (dict(seed=-3), "seed")):
-        args = dict(count=1, size=16, seed=0) | kwargs
+    for kwargs, match in (({"count": 0}, "count"), ({"size": 7}, "size"), ({"families": ["tweed"]}, "tweed"),
+                          ({"seed": -3}, "seed")):
+        args = {"count": 1, "size": 16, "seed": 0} | kwargs
         with pytest.raises(InputError, match=match):
             write_dataset(tmp_path / "bad", args.pop("count"), args.pop("size"), args.pop("seed"), **args)
     assert not (tmp_path / "bad").exists()
@@ -107,4 +107,6 @@ def test_cli_preview_writes_a_contact_sheet(tmp_path):
                  "--quiet"]) == 0
     img = read_image(png).pixels
     assert img.shape[1] > len(COLUMNS) * 32 and img.shape[0] > 2 * 32
-    assert main(["synth", "--preview", "-o", str(tmp_path / "sheet.jpg"), "--count", "1", "--quiet"]) == 2
+    ds = tmp_path / "with_sheet"
+    assert main(["synth", "--preview", "-o", str(ds), "--count", "2", "--size", "16", "--tile", "32", "--quiet"]) == 0
+    assert (ds / "preview.png").exists() and (ds / "index.json").exists()

@@ -6,10 +6,12 @@ stated inline where a test compares regions (shadows, glints) or integrates (the
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
-
 from conftest import TOL, assert_close
+
 from usdmat.material import Svbsdf, specular_lobe
 from usdmat.synth.config import LayerConfig, SynthConfig
 from usdmat.synth.materials import normals_from_height
@@ -85,9 +87,9 @@ def test_lifting_lowers_irradiance(lamp):
         assert_close(out, a * beam * (vert / r) / np.cos(t), "float32")
         values.append(float(out.mean()))
         beams.append(beam)
-    assert all(b < a_ for a_, b in zip(beams, beams[1:]))
+    assert all(b < a_ for a_, b in itertools.pairwise(beams))
     if lamp.incidence_deg <= 45:
-        assert all(b < a_ for a_, b in zip(values, values[1:]))
+        assert all(b < a_ for a_, b in itertools.pairwise(values))
     assert values[3] < values[0] and values[4] < values[3]
 
 

@@ -8,8 +8,16 @@ import pytest
 from usdmat.errors import InputError
 from usdmat.synth import render_sample
 from usdmat.synth.materials import normals_from_height
-from usdmat.synth.pool import (TEXTURE_DIR, TexturePool, attribution, compute_split, frankot_chellappa, load_split,
-                               sources, texture_files)
+from usdmat.synth.pool import (
+    TEXTURE_DIR,
+    TexturePool,
+    attribution,
+    compute_split,
+    frankot_chellappa,
+    load_split,
+    sources,
+    texture_files,
+)
 
 KINDS = ("albedo", "normal")
 
@@ -80,7 +88,7 @@ def test_pool_loader_crops_are_linear_and_bounded():
     assert albedo.shape == (40, 50, 3) and albedo.dtype == np.float32
     assert np.float32(0.01) <= albedo.min() and albedo.max() <= np.float32(0.95)
     assert p["file"] in pool.albedo_files
-    height, q = pool.sample_relief(rng, (40, 50), 0.0254 / 600)
+    height, _q = pool.sample_relief(rng, (40, 50), 0.0254 / 600)
     assert height.shape == (40, 50) and np.all(np.isfinite(height))
     assert abs(float(height.mean())) < 1e-9 and float(height.std()) > 0
     with pytest.raises(InputError, match="pool split"):

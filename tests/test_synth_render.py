@@ -6,8 +6,8 @@ import json
 
 import numpy as np
 import pytest
-
 from conftest import TOL, assert_close
+
 from usdmat.color import linear_to_srgb
 from usdmat.errors import InputError
 from usdmat.material import Svbsdf
@@ -54,21 +54,21 @@ def test_same_seed_same_bytes_different_seed_different():
 
 
 @pytest.mark.parametrize("kwargs,match", [
-    (dict(size=7), "size"),
-    (dict(size=7.5), "size"),
-    (dict(size=5000), "size"),
-    (dict(seed=-1), "seed"),
-    (dict(seed=1.5), "seed"),
-    (dict(families="tweed"), "unknown material family 'tweed'"),
-    (dict(families=["plain", "tweed", "silk"]), "unknown material families"),
-    (dict(families=[]), "at least one"),
-    (dict(families="real", pool_split=None), "needs the texture pool"),
-    (dict(pool_split="test"), "pool_split"),
-    (dict(ppi=10), "ppi"),
-    (dict(config={"a": 1}), "SynthConfig"),
+    ({"size": 7}, "size"),
+    ({"size": 7.5}, "size"),
+    ({"size": 5000}, "size"),
+    ({"seed": -1}, "seed"),
+    ({"seed": 1.5}, "seed"),
+    ({"families": "tweed"}, "unknown material family 'tweed'"),
+    ({"families": ["plain", "tweed", "silk"]}, "unknown material families"),
+    ({"families": []}, "at least one"),
+    ({"families": "real", "pool_split": None}, "needs the texture pool"),
+    ({"pool_split": "test"}, "pool_split"),
+    ({"ppi": 10}, "ppi"),
+    ({"config": {"a": 1}}, "SynthConfig"),
 ])
 def test_bad_arguments_are_input_errors(kwargs, match):
-    args = dict(seed=0, size=32) | kwargs
+    args = {"seed": 0, "size": 32} | kwargs
     seed, size = args.pop("seed"), args.pop("size")
     with pytest.raises(InputError, match=match):
         render_sample(seed, size, **args)

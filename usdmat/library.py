@@ -24,16 +24,16 @@ from usdmat.errors import ConfigError, InputError, UsdmatError
 
 __all__ = [
     "SCAN_EXTENSIONS",
-    "STAMP_NAME",
     "STAGING_DIR",
+    "STAMP_NAME",
     "TASK_DELAY_ENV",
+    "BatchSummary",
     "Job",
     "JobResult",
-    "BatchSummary",
-    "batch",
-    "expand_inputs",
     "asset_names",
+    "batch",
     "content_hash",
+    "expand_inputs",
     "job_key",
     "model_versions",
     "plan_jobs",
@@ -464,8 +464,9 @@ def run_job(spec: dict, convert_fn=None) -> dict:
     Returns
     -------
     dict
-        A :class:`JobResult` as keywords. A `UsdmatError` becomes a "failed" result; any other exception propagates
-        so that Dask's `retries` try again.
+        A :class:`JobResult` as keywords. A `UsdmatError` becomes a "failed" result, and so does an asset that
+        validation finds errors in (it is not placed); any other exception propagates so that Dask's `retries`
+        try again.
     """
     start = time.perf_counter()
     if convert_fn is None:
@@ -476,18 +477,18 @@ def run_job(spec: dict, convert_fn=None) -> dict:
     name = spec["name"]
     staging = library_dir / STAGING_DIR / f"{name}-{uuid.uuid4().hex[:12]}"
     staging.mkdir(parents=True)
-    delay = float(os.environ.get(TASK_DELAY_ENV, "0") or 0)
-    if delay > 0:  # test hook (see TASK_DELAY_ENV): the staging folder shows the task has started
-        time.sleep(delay)
-    base = dict(name=name, source=spec["source"], content_hash=spec["content_hash"], key=spec["key"],
-                worker=f"{socket.gethostname()}:{os.getpid()}")
-    threads = _task_threads(spec)
-    if threads is not None:
-        # OpenImageIO's pool (texture writing, resizing) defaults to every core: give it this task's share too
-        import OpenImageIO as oiio
-
-        oiio.attribute("threads", int(threads))
+    base = {"name": name, "source": spec["source"], "content_hash": spec["content_hash"], "key": spec["key"],
+                "worker": f"{socket.gethostname()}:{os.getpid()}"}
     try:
+        delay = float(os.environ.get(TASK_DELAY_ENV, "0") or 0)
+        if delay > 0:  # test hook (see TASK_DELAY_ENV): the staging folder shows the task has started
+            time.sleep(delay)
+        threads = _task_threads(spec)
+        if threads is not None:
+            # OpenImageIO's pool (texture writing, resizing) defaults to every core: give it this task's share
+            import OpenImageIO as oiio
+
+            oiio.attribute("threads", int(threads))
         try:
             report = convert_fn(spec["source"], staging, name=name, threads=threads,
                                 models_dir=spec.get("models_dir"), **spec["options"])
@@ -598,6 +599,8 @@ def batch(inputs, library_dir, *, workers=None, scheduler=None, retries=1, threa
     ConfigError
         Bad argument values, an unknown convert option, an unreachable scheduler or one without workers,
         or another batch writing the same library.
+    ModelError
+        A model file is missing (checked here unless the models are the external cluster's own).
     KeyboardInterrupt
         After cancelling the tasks and writing the index (unfinished scans "pending"); a rerun resumes.
     """
@@ -617,6 +620,8 @@ def batch(inputs, library_dir, *, workers=None, scheduler=None, retries=1, threa
     models_dir = _models_dir_for_workers(convert_options.pop("models_dir", None))
     options = _full_options(convert_options)
     models = model_versions(models_dir)
+    if scheduler is None or models_dir is not None:
+        _check_models(models_dir, options)
 
     from usdmat import library_index
 
@@ -627,7 +632,7 @@ def batch(inputs, library_dir, *, workers=None, scheduler=None, retries=1, threa
             reasons = "; ".join(f"{i}: {why}" for i, why in unmatched) or "no inputs given"
             raise InputError(f"no scans to convert ({reasons})")
         todo = [j for j in jobs if j.name not in results]
-        run = dict(workers=None, scheduler=scheduler)
+        run = {"workers": None, "scheduler": scheduler}
         display = _Progress(len(jobs), enabled=progress)
 
         def finish() -> BatchSummary:
@@ -664,6 +669,16 @@ def batch(inputs, library_dir, *, workers=None, scheduler=None, retries=1, threa
         # every task has finished: what is left in staging is debris of attempts whose worker was killed
         shutil.rmtree(library_dir / STAGING_DIR, ignore_errors=True)
         return finish()
+
+
+def _check_models(models_dir, options: dict) -> None:
+    # one clear ModelError before any cluster starts, instead of the same failure recorded for every scan;
+    # delighting is skipped only for scans declared diffuse, so only then may its model be absent
+    from usdmat.inference.registry import find_model
+
+    find_model("svbsdf", models_dir)
+    if options.get("illumination") != "diffuse":
+        find_model("delight", models_dir)
 
 
 def _models_dir_for_workers(models_dir) -> str | None:
@@ -715,9 +730,9 @@ def _run_on_dask(todo, results, *, library_dir, options, models, models_dir, wor
 
         def submit(job: Job):
             attempts[job.name] = attempts.get(job.name, 0) + 1
-            spec = dict(name=job.name, source=job.source, content_hash=job.content_hash, key=job.key,
-                        library_dir=str(library_dir), options=options, models_dir=models_dir, models=models,
-                        threads=threads, host_threads=host_threads)
+            spec = {"name": job.name, "source": job.source, "content_hash": job.content_hash, "key": job.key,
+                        "library_dir": str(library_dir), "options": options, "models_dir": models_dir, "models": models,
+                        "threads": threads, "host_threads": host_threads}
             future = client.submit(run_job, spec, key=f"usdmat-{job.name}-{job.key[:12]}-{attempts[job.name]}",
                                    retries=retries, pure=False, priority=priority[job.name])
             by_key[future.key] = job
@@ -728,8 +743,8 @@ def _run_on_dask(todo, results, *, library_dir, options, models, models_dir, wor
         for future in pending:
             job = by_key.pop(future.key)
             live.pop(future.key, None)
-            failed = dict(name=job.name, source=job.source, content_hash=job.content_hash, key=job.key,
-                          status="failed", attempts=attempts[job.name])
+            failed = {"name": job.name, "source": job.source, "content_hash": job.content_hash, "key": job.key,
+                          "status": "failed", "attempts": attempts[job.name]}
             try:
                 result = JobResult(**future.result(), attempts=attempts[job.name])
             except KilledWorker:

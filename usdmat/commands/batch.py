@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-__all__ = ["HELP", "EXAMPLE", "add_arguments", "run", "convert_options"]
+__all__ = ["EXAMPLE", "HELP", "add_arguments", "convert_options", "run"]
 
 HELP = "convert many scans into an asset library (resumable; on this machine or a Dask cluster)"
 EXAMPLE = """usdmat batch scans/ more/*.tif -o library/ --workers 2

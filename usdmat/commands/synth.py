@@ -17,7 +17,8 @@ usdmat synth --preview -o docs/synth_preview.png --count 10 --seed 3
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-o", "--output", required=True,
-                        help="dataset folder to write (replaced atomically), or the PNG path with --preview")
+                        help="dataset folder to write (replaced atomically); with --preview and a .png path, only "
+                             "the contact sheet is written there")
     parser.add_argument("--count", type=int, default=100, help="number of samples (default 100)")
     parser.add_argument("--size", type=int, default=256, help="pixels per side, 16-4096 (default 256)")
     parser.add_argument("--seed", type=int, default=0, help="dataset seed (default 0); same seed, same bytes")
@@ -30,7 +31,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--clean", action="store_true",
                         help="render the 'clean' set: scans that need no delighting (flat matte or diffuse-lit)")
     parser.add_argument("--preview", action="store_true",
-                        help="write a contact sheet PNG (I_l, I_d and every map per row) to -o instead of a dataset")
+                        help="contact sheet (I_l, I_d and every map per row): to -o if it ends in .png (no dataset), "
+                             "else to DIR/preview.png beside the dataset (first 12 samples)")
     parser.add_argument("--tile", type=int, default=160, help="contact sheet tile size in pixels (default 160)")
     parser.add_argument("--quiet", action="store_true", help="no progress output")
 
@@ -51,16 +53,14 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--count must be at least 1, got {args.count}")
 
     def progress(done: int, total: int) -> None:
-        if not args.quiet and (done == total or done % max(total // 20, 1) == 0):
-            print(f"\rusdmat synth: {done}/{total}", end="\n" if done == total else "", file=sys.stderr, flush=True)
+        if not args.quiet and (done == total or done % max(total // 10, 1) == 0):
+            print(f"usdmat synth: {done}/{total}", file=sys.stderr, flush=True)
 
-    if args.preview:
+    if args.preview and not 16 <= args.tile <= 1024:
+        raise InputError(f"--tile must be between 16 and 1024, got {args.tile}")
+    if args.preview and args.output.lower().endswith(".png"):
         from usdmat.synth.preview import write_contact_sheet
 
-        if not args.output.lower().endswith(".png"):
-            raise InputError(f"--preview writes a PNG: -o must end in .png, got {args.output!r}")
-        if not 16 <= args.tile <= 1024:
-            raise InputError(f"--tile must be between 16 and 1024, got {args.tile}")
         samples = []
         families = args.families
         for i in range(args.count):
@@ -80,4 +80,15 @@ def run(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(f"usdmat synth: wrote {index['count']} samples of {index['size']} px to {args.output}",
               file=sys.stderr)
+    if args.preview:
+        from pathlib import Path
+
+        from usdmat.synth.dataset import SynthDataset
+        from usdmat.synth.preview import write_contact_sheet
+
+        ds = SynthDataset(args.output)
+        sheet = Path(args.output) / "preview.png"
+        write_contact_sheet(sheet, [ds[i] for i in range(min(len(ds), 12))], tile=args.tile)
+        if not args.quiet:
+            print(f"usdmat synth: wrote {sheet}", file=sys.stderr)
     return 0

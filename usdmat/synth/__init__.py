@@ -10,20 +10,28 @@ numpy and scipy only (Pillow decodes the shipped texture pool and does in-memory
 
 from __future__ import annotations
 
-from usdmat.synth.config import (FAMILIES, PROCEDURAL_FAMILIES, FamilyConfig, LayerConfig, PoolConfig,
-                                 ScannerConfig, SensorConfig, SynthConfig)
+from usdmat.synth.config import (
+                                 FAMILIES,
+                                 PROCEDURAL_FAMILIES,
+                                 FamilyConfig,
+                                 LayerConfig,
+                                 PoolConfig,
+                                 ScannerConfig,
+                                 SensorConfig,
+                                 SynthConfig,
+)
 from usdmat.synth.render import SYNTH_VERSION, SynthSample, render_sample
 
 __all__ = [
-    "render_sample",
-    "SynthSample",
-    "SynthConfig",
-    "ScannerConfig",
-    "SensorConfig",
-    "LayerConfig",
-    "PoolConfig",
-    "FamilyConfig",
-    "FAMILIES",
-    "PROCEDURAL_FAMILIES",
-    "SYNTH_VERSION",
+                                 "FAMILIES",
+                                 "PROCEDURAL_FAMILIES",
+                                 "SYNTH_VERSION",
+                                 "FamilyConfig",
+                                 "LayerConfig",
+                                 "PoolConfig",
+                                 "ScannerConfig",
+                                 "SensorConfig",
+                                 "SynthConfig",
+                                 "SynthSample",
+                                 "render_sample",
 ]

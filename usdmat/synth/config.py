@@ -13,11 +13,11 @@ from dataclasses import dataclass, field
 __all__ = [
     "FAMILIES",
     "PROCEDURAL_FAMILIES",
-    "ScannerConfig",
-    "SensorConfig",
+    "FamilyConfig",
     "LayerConfig",
     "PoolConfig",
-    "FamilyConfig",
+    "ScannerConfig",
+    "SensorConfig",
     "SynthConfig",
 ]
 

@@ -32,8 +32,16 @@ from usdmat.material import Svbsdf
 from usdmat.synth.config import SynthConfig
 from usdmat.synth.render import SYNTH_VERSION, SynthSample, check_size, render_sample, resolve_families
 
-__all__ = ["FORMAT", "LAYOUT_VERSION", "FILES", "sample_seed", "write_sample", "read_sample", "write_dataset",
-           "SynthDataset"]
+__all__ = [
+    "FILES",
+    "FORMAT",
+    "LAYOUT_VERSION",
+    "SynthDataset",
+    "read_sample",
+    "sample_seed",
+    "write_dataset",
+    "write_sample",
+]
 
 FORMAT = "usdmat-synth-dataset"
 LAYOUT_VERSION = 1

@@ -15,7 +15,7 @@ from usdmat.synth.config import FAMILIES
 from usdmat.synth.layer import Context, Layer, hsv_colour, textile_colour
 from usdmat.synth.noise import band_noise, cell_noise, log_uniform, rotate, smoothstep, splat_fibres, uniform
 
-__all__ = ["FAMILY_FUNCTIONS", "build_family", "knit", "lace", "leather", "felt", "paper", "real"]
+__all__ = ["FAMILY_FUNCTIONS", "build_family", "felt", "knit", "lace", "leather", "paper", "real"]
 
 
 def _segment_distance(px, py, ax, ay, bx, by):
@@ -219,7 +219,7 @@ def paper(rng: np.random.Generator, ctx: Context, angle: float) -> tuple[Layer, 
     """Paper: fine fibres aligned with the machine direction, cloudy formation, uncoated or coated."""
     fc = ctx.config.family
     shape = ctx.shape
-    height, cov, value, floc, p = _fibre_sheet(rng, ctx, angle, length_mm=fc.paper_fibre_length_mm,
+    height, cov, _value, floc, p = _fibre_sheet(rng, ctx, angle, length_mm=fc.paper_fibre_length_mm,
                                                relief_mm=fc.paper_relief_mm, layers=3.0, width_mm=(0.01, 0.03),
                                                spread=np.deg2rad(70), with_value=False)
     kind = ("white", "cream", "kraft", "coloured")[int(rng.choice(4, p=[0.45, 0.2, 0.15, 0.2]))]

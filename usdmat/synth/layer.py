@@ -16,7 +16,7 @@ from usdmat.color import srgb_to_linear
 from usdmat.synth.config import SynthConfig
 from usdmat.synth.noise import pixel_grid
 
-__all__ = ["Layer", "Context", "hsv_colour", "textile_colour", "rotation_angle", "blend_layers"]
+__all__ = ["Context", "Layer", "blend_layers", "hsv_colour", "rotation_angle", "textile_colour"]
 
 
 @dataclass
@@ -42,7 +42,7 @@ class Layer:
 
     @classmethod
     def flat(cls, shape: tuple[int, int], albedo, *, roughness=0.8, specular=0.0, transmittance=0.0,
-             thickness=0.5e-3) -> "Layer":
+             thickness=0.5e-3) -> Layer:
         """A flat, uniform layer (tests and the clean set)."""
         h, w = shape
         return cls(

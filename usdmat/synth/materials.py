@@ -19,7 +19,7 @@ from usdmat.synth.families import build_family
 from usdmat.synth.layer import Context, Layer, blend_layers, rotation_angle, textile_colour
 from usdmat.synth.noise import band_noise, log_uniform, rotate, smoothstep, splat_fibres, uniform
 
-__all__ = ["MaterialSample", "make_material", "finalise", "normals_from_height", "choose_family"]
+__all__ = ["MaterialSample", "choose_family", "finalise", "make_material", "normals_from_height"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -149,7 +149,7 @@ def _flyaways(rng, layer: Layer, ctx: Context) -> dict:
     lc = ctx.config.layers
     shape = ctx.shape
     area_cm2 = shape[0] * shape[1] * (ctx.texel * 100) ** 2
-    count = max(1, int(round(uniform(rng, lc.flyaway_per_cm2) * area_cm2)))
+    count = max(1, round(uniform(rng, lc.flyaway_per_cm2) * area_cm2))
     length = log_uniform(rng, lc.flyaway_length_mm) * 1e-3 / ctx.texel
     width_m = uniform(rng, lc.flyaway_width_mm) * 1e-3
     cov, _ = splat_fibres(rng, shape, count, (0.5 * length, 1.5 * length), max(width_m / ctx.texel, 0.6),

@@ -12,18 +12,18 @@ from scipy import fft as sfft
 from scipy import ndimage
 
 __all__ = [
-    "log_uniform",
-    "uniform",
-    "smoothstep",
-    "pixel_grid",
-    "rotate",
     "band_noise",
-    "cell_noise",
-    "splat_fibres",
-    "sample_bilinear",
-    "shift_rows",
     "blur",
     "blur_wide",
+    "cell_noise",
+    "log_uniform",
+    "pixel_grid",
+    "rotate",
+    "sample_bilinear",
+    "shift_rows",
+    "smoothstep",
+    "splat_fibres",
+    "uniform",
 ]
 
 
@@ -94,13 +94,13 @@ def band_noise(
     short, long_ = min(short, long_), max(short, long_)
     fy, fx = _freqs(shape)
     c, s = np.float32(np.cos(angle_rad)), np.float32(np.sin(angle_rad))
-    along = fx * c + fy * s  # frequency along the stretch direction (features long there -> low freq)
+    along = (fx * c + fy * s) * np.float32(anisotropy)  # features long along the stretch -> low freq there
     across = -fx * s + fy * c
-    f = np.sqrt((along * np.float32(anisotropy)) ** 2 + across ** 2)
-    f_hi, f_lo = 1.0 / short, 1.0 / long_
-    amp = np.power(np.maximum(f, f_lo * 0.25), np.float32(-beta / 2.0))
-    amp *= np.exp(-0.5 * (f / f_hi) ** 2).astype(np.float32)  # soft cut above the shortest wavelength
-    amp *= (1.0 - np.exp(-0.5 * (f / f_lo) ** 4)).astype(np.float32)  # and below the longest
+    f2 = along * along + across * across
+    f_hi2, f_lo2 = np.float32(1.0 / short ** 2), np.float32(1.0 / long_ ** 2)
+    amp = np.power(np.maximum(f2, f_lo2 * np.float32(1 / 16)), np.float32(-beta / 4.0))  # |f|^(-beta/2)
+    # soft cuts above the shortest and below the longest wavelength (computed on f², no square roots)
+    amp *= np.exp(np.float32(-0.5) * f2 / f_hi2) * (1.0 - np.exp(np.float32(-0.5) * (f2 / f_lo2) ** 2))
     amp[0, 0] = 0.0
     white = rng.standard_normal((count,) + tuple(shape), dtype=np.float32)
     out = sfft.irfft2(sfft.rfft2(white, workers=1) * amp, s=shape, workers=1).astype(np.float32)
@@ -129,32 +129,34 @@ def cell_noise(
     -------
     f1, f2 : (H, W) float32
         Distances (cells) to the nearest and second-nearest feature points.
-    cell_id : (H, W) int64
+    cell_id : (H, W) int32
         Index of the nearest point's cell, for per-cell attributes (``cell_id % period**2``).
     """
     table = rng.uniform(0.5 - jitter / 2, 0.5 + jitter / 2, size=(2, period, period)).astype(np.float32)
-    iu = np.floor(u).astype(np.int64)
-    iv = np.floor(v).astype(np.int64)
+    if period & (period - 1):
+        raise ValueError(f"cell_noise: period must be a power of two, got {period}")
+    iu = np.floor(u).astype(np.int32)
+    iv = np.floor(v).astype(np.int32)
     fu = (u - iu).astype(np.float32)
     fv = (v - iv).astype(np.float32)
-    dist = np.empty((9,) + u.shape, np.float32)
-    cells = np.empty((9,) + u.shape, np.int64)
-    k = 0
+    mask = np.int32(period - 1)  # x % period for a power of two, also for negative x
+    t0, t1 = table[0].ravel(), table[1].ravel()
+    big = np.float32(1e30)
+    f1 = np.full(u.shape, big, np.float32)  # squared distances until the end
+    f2 = np.full(u.shape, big, np.float32)
+    best = np.zeros(u.shape, np.int32)
     for dv in (-1, 0, 1):
-        cv = (iv + dv) % period
+        cv = ((iv + np.int32(dv)) & mask) * np.int32(period)
         for du in (-1, 0, 1):
-            cu = (iu + du) % period
-            cell = cv * period + cu
-            px = np.float32(du) + table[0].ravel()[cell] - fu
-            py = np.float32(dv) + table[1].ravel()[cell] - fv
-            dist[k] = px * px + py * py
-            cells[k] = cell
-            k += 1
-    nearest = np.argmin(dist, axis=0)
-    part = np.partition(dist, 1, axis=0)
-    f1, f2 = np.sqrt(part[0]), np.sqrt(part[1])
-    best = np.take_along_axis(cells, nearest[None], axis=0)[0]
-    return f1, f2, best
+            cell = cv + ((iu + np.int32(du)) & mask)
+            px = (np.float32(du) - fu) + t0.take(cell)
+            py = (np.float32(dv) - fv) + t1.take(cell)
+            d = px * px + py * py
+            # keep the two smallest: f2 = min(f2, max(f1, d)), f1 = min(f1, d)
+            np.minimum(f2, np.maximum(f1, d), out=f2)
+            best = np.where(d < f1, cell, best)
+            np.minimum(f1, d, out=f1)
+    return np.sqrt(f1), np.sqrt(f2), best
 
 
 def splat_fibres(
@@ -276,15 +278,43 @@ def sample_bilinear(image: np.ndarray, rows: np.ndarray, cols: np.ndarray, lut: 
     ca, cb = reflect(c0, w), reflect(c0 + 1, w)
     corners = (ra + ca, ra + cb, rb + ca, rb + cb)
     weights = ((1 - fr) * (1 - fc), (1 - fr) * fc, fr * (1 - fc), fr * fc)
+    if image.ndim == 3 and image.dtype == np.uint8 and image.shape[0] <= 4:
+        # one gather per corner: the channels of a pixel packed into one uint32, unpacked with shifts
+        packed = _packed(image)
+        out = np.zeros(rows.shape + (image.shape[0],), np.float32)
+        for idx, wgt in zip(corners, weights):
+            px = packed.take(idx)
+            for ch in range(image.shape[0]):
+                code = (px >> np.uint32(8 * ch)) & np.uint32(255)
+                out[..., ch] += (lut.take(code) if lut is not None else code.astype(np.float32)) * wgt
+        return out
     planes = image.reshape(-1, h * w) if image.ndim == 3 else image.reshape(1, h * w)
     out = np.empty(rows.shape + (planes.shape[0],), np.float32)
     for ch, plane in enumerate(planes):
         acc = np.zeros(rows.shape, np.float32)
         for idx, wgt in zip(corners, weights):
-            px = plane[idx]
-            acc += (lut[px] if lut is not None else px.astype(np.float32)) * wgt
+            px = plane.take(idx)
+            acc += (lut.take(px) if lut is not None else px.astype(np.float32)) * wgt
         out[..., ch] = acc
     return out if image.ndim == 3 else out[..., 0]
+
+
+_PACKED: dict = {}
+
+
+def _packed(image: np.ndarray) -> np.ndarray:
+    """(h·w,) uint32 with channel c in bits 8c..8c+7; cached per (read-only) image object."""
+    key = id(image)
+    hit = _PACKED.get(key)
+    if hit is not None and hit[0] is image:
+        return hit[1]
+    planes = image.reshape(image.shape[0], -1).astype(np.uint32)
+    packed = np.zeros(planes.shape[1], np.uint32)
+    for ch, plane in enumerate(planes):
+        packed |= plane << np.uint32(8 * ch)
+    if not image.flags.writeable:  # only immutable images (the decoded pool) are cached
+        _PACKED[key] = (image, packed)
+    return packed
 
 
 def shift_rows(arr: np.ndarray, shift: float) -> np.ndarray:
@@ -338,7 +368,7 @@ def blur_wide(arr: np.ndarray, sigma: float, *, axes: tuple[int, int] = (0, 1)) 
     out = np.asarray(arr, np.float32)
     if sigma < 2.0:
         return blur(out, sigma, axes=axes)
-    width = int(round(np.sqrt(6.0 * sigma * sigma + 1.0)))
+    width = round(np.sqrt(6.0 * sigma * sigma + 1.0))
     width += 1 - width % 2
     for axis in axes:
         for _ in range(2):

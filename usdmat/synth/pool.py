@@ -25,17 +25,17 @@ from usdmat.synth.config import PoolConfig
 from usdmat.synth.noise import log_uniform, sample_bilinear, uniform
 
 __all__ = [
-    "TEXTURE_DIR",
     "SPLITS",
+    "TEXTURE_DIR",
     "VAL_FRACTION",
+    "TexturePool",
+    "attribution",
+    "compute_split",
+    "frankot_chellappa",
+    "get_pool",
+    "load_split",
     "sources",
     "texture_files",
-    "compute_split",
-    "load_split",
-    "attribution",
-    "frankot_chellappa",
-    "TexturePool",
-    "get_pool",
     "warm",
 ]
 
@@ -46,7 +46,7 @@ _KINDS = ("albedo", "normal")
 _SRGB_LUT = srgb_to_linear(np.arange(256, dtype=np.float32) / 255.0)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def sources() -> dict[str, dict]:
     """Rows of ``SOURCES.tsv`` keyed by the file's path relative to the pool (e.g. ``albedo/001_x.jpg``)."""
     with open(TEXTURE_DIR / "SOURCES.tsv", newline="", encoding="utf-8") as fh:
@@ -93,7 +93,7 @@ def compute_split(files_by_kind: dict[str, list[str]], fraction: float = VAL_FRA
     return out
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def load_split() -> dict:
     """The shipped ``split.json`` (see `compute_split`; a test checks it matches the files)."""
     with open(TEXTURE_DIR / "split.json", encoding="utf-8") as fh:
@@ -112,7 +112,7 @@ def attribution(files) -> list[dict]:
     return out
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _decode(rel: str) -> np.ndarray:
     from PIL import Image  # Pillow: decoding only, once per file per process
 
@@ -152,7 +152,7 @@ def frankot_chellappa(normal: np.ndarray) -> np.ndarray:
     return (height - height.mean()).astype(np.float32)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _relief(rel: str) -> np.ndarray:
     n = np.moveaxis(_decode(rel), 0, -1).astype(np.float32) / 255.0 * 2.0 - 1.0
     n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-6)

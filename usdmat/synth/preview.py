@@ -20,7 +20,7 @@ _GAP = 2
 
 def _tiles(sample) -> list[np.ndarray]:
     m = sample.material
-    grey = lambda x: np.repeat(np.asarray(x, np.float32)[..., None], 3, axis=2)  # noqa: E731
+    grey = lambda x: np.repeat(np.asarray(x, np.float32)[..., None], 3, axis=2)
     h = sample.height
     span = float(h.max() - h.min())
     hn = (h - h.min()) / span if span > 0 else np.zeros_like(h)

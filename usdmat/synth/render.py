@@ -21,8 +21,16 @@ from usdmat.synth.pool import SPLITS, get_pool
 from usdmat.synth.scanner import draw_backing, draw_directional, draw_dual, render_cf
 from usdmat.synth.sensor import apply_sensor, draw_sensor, encode_only
 
-__all__ = ["SynthSample", "render_sample", "resolve_families", "check_size", "SYNTH_VERSION", "MIN_SIZE",
-           "MAX_SIZE", "PPI_LIMITS"]
+__all__ = [
+    "MAX_SIZE",
+    "MIN_SIZE",
+    "PPI_LIMITS",
+    "SYNTH_VERSION",
+    "SynthSample",
+    "check_size",
+    "render_sample",
+    "resolve_families",
+]
 
 #: Bumped whenever the same seed would give different bytes.
 SYNTH_VERSION = 1
@@ -166,8 +174,11 @@ def render_sample(
     backing = draw_backing(rng_scan, cfg.scanner, mat.thickness)
     albedo_cf = np.ascontiguousarray(np.moveaxis(mat.svbsdf.albedo, -1, 0))
     lid_blur = cfg.scanner.lid_light_blur_max_px
-    lin_l = render_cf(mat.svbsdf, mat.height, illum_l, backing, albedo_cf=albedo_cf, lid_blur_max_px=lid_blur)
-    lin_d = render_cf(mat.svbsdf, mat.height, illum_d, backing, albedo_cf=albedo_cf, lid_blur_max_px=lid_blur)
+    shared: dict = {}
+    lin_l = render_cf(mat.svbsdf, mat.height, illum_l, backing, albedo_cf=albedo_cf, lid_blur_max_px=lid_blur,
+                      cache=shared)
+    lin_d = render_cf(mat.svbsdf, mat.height, illum_d, backing, albedo_cf=albedo_cf, lid_blur_max_px=lid_blur,
+                      cache=shared)
 
     sensor = draw_sensor(rng_sensor, cfg.sensor, scan_axis=axis)
     n_elements = size

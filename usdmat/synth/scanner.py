@@ -30,8 +30,18 @@ from usdmat.synth.config import ScannerConfig
 from usdmat.synth.layer import hsv_colour
 from usdmat.synth.noise import blur_wide, uniform
 
-__all__ = ["Lamp", "Illumination", "Backing", "draw_directional", "draw_dual", "draw_backing", "render",
-           "render_cf", "shadow_visibility", "specular_toward_sensor"]
+__all__ = [
+    "Backing",
+    "Illumination",
+    "Lamp",
+    "draw_backing",
+    "draw_directional",
+    "draw_dual",
+    "render",
+    "render_cf",
+    "shadow_visibility",
+    "specular_toward_sensor",
+]
 
 
 @dataclass(frozen=True)
@@ -227,11 +237,27 @@ def _shift_away(arr: np.ndarray, lamp: Lamp, shift: float) -> np.ndarray:
     return a0 * (1 - frac) + a1 * frac
 
 
+def _lid_spread(passing: np.ndarray, sigma: float) -> np.ndarray:
+    """Blur of the light crossing the sheet by the lid's spread (sigma px). Wide blurs run on a grid coarsened by
+    f = sigma // 3 (block means, then nearest upsampling): the result is smooth on the scale of f, so the extra
+    variance f²/12 and the steps are far below the blur itself, and it costs 1/f² as much."""
+    f = int(sigma // 3)
+    c, h, w = passing.shape
+    if f < 2 or h < 4 * f or w < 4 * f:
+        return blur_wide(passing, sigma, axes=(1, 2))
+    hh, ww = -(-h // f) * f, -(-w // f) * f
+    padded = np.pad(passing, ((0, 0), (0, hh - h), (0, ww - w)), mode="edge")
+    small = padded.reshape(c, hh // f, f, ww // f, f).mean(axis=(2, 4), dtype=np.float32)
+    small = blur_wide(small, float(np.sqrt(max(sigma * sigma - f * f / 12.0, 1.0))) / f, axes=(1, 2))
+    return np.repeat(np.repeat(small, f, axis=1), f, axis=2)[:, :h, :w]
+
+
 def render_cf(material: Svbsdf, height: np.ndarray, illumination: Illumination, backing: Backing, *,
-              albedo_cf: np.ndarray | None = None, lid_blur_max_px: float = 12.0) -> np.ndarray:
-    """`render` in channels-first layout: returns (3, H, W) float32 (``albedo_cf``: the albedo as (3, H, W), to
-    skip the transpose when one material is rendered twice). Channels-first keeps every per-pixel broadcast a fast
-    inner loop, which is most of this simulator's speed."""
+              albedo_cf: np.ndarray | None = None, lid_blur_max_px: float = 12.0, cache: dict | None = None
+              ) -> np.ndarray:
+    """`render` in channels-first layout: returns (3, H, W) float32. Channels-first keeps every per-pixel broadcast
+    a fast inner loop, which is most of this simulator's speed. ``albedo_cf`` (the albedo as (3, H, W)) and
+    ``cache`` (a dict) let one material be rendered under several illuminations without repeating shared work."""
     texel = material.texel_size
     n = material.normal
     a = np.ascontiguousarray(np.moveaxis(material.albedo, -1, 0)) if albedo_cf is None else albedo_cf
@@ -249,7 +275,13 @@ def render_cf(material: Svbsdf, height: np.ndarray, illumination: Illumination, 
     lit_backing = bool(lid.max() > 0) and (not o.all() or float(ta.max()) > 1e-4)
     sheet_gap = float(gap[o].mean()) if o.any() else 0.0
     if lit_backing:
-        passing_spread = blur_wide(passing, min(backing.gap_m / texel, lid_blur_max_px), axes=(1, 2))
+        key = ("passing_spread", backing.gap_m)
+        if cache is not None and key in cache:
+            passing_spread = cache[key]
+        else:
+            passing_spread = _lid_spread(passing, min(backing.gap_m / texel, lid_blur_max_px))
+            if cache is not None:
+                cache[key] = passing_spread
         back = np.zeros(a.shape, np.float32)
     n_z = n[..., 2]
     for lamp in illumination.lamps:

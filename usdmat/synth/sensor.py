@@ -16,12 +16,13 @@ import io
 from dataclasses import asdict, dataclass
 
 import numpy as np
+from scipy import ndimage
 
 from usdmat.color import linear_to_srgb
 from usdmat.synth.config import SensorConfig
-from usdmat.synth.noise import blur, log_uniform, uniform
+from usdmat.synth.noise import log_uniform, uniform
 
-__all__ = ["SensorDraw", "draw_sensor", "apply_sensor", "encode_only", "jpeg_roundtrip"]
+__all__ = ["SensorDraw", "apply_sensor", "draw_sensor", "encode_only", "jpeg_roundtrip"]
 
 
 @dataclass(frozen=True)
@@ -89,6 +90,21 @@ def jpeg_roundtrip(encoded_u8: np.ndarray, quality: int) -> np.ndarray:
         return np.asarray(im.convert("RGB"), dtype=np.uint8)
 
 
+def _blur3(x: np.ndarray, sigma: float, axis: int) -> np.ndarray:
+    """Slight blur with the 3-tap kernel [w, 1 - 2w, w], w = sigma²/2: the same variance as a Gaussian of that sigma
+    (exact for the sensor's sub-pixel range, sigma <= 0.8 px; larger sigma falls back to a Gaussian). Edges
+    replicate. Much cheaper than a general convolution."""
+    if sigma <= 0.05:
+        return x
+    if sigma > 0.8:
+        return ndimage.gaussian_filter1d(x, sigma, axis=axis, mode="nearest", truncate=3.0)
+    w = np.float32(0.5 * sigma * sigma)
+    n = x.shape[axis]
+    prev = np.take(x, np.r_[0, 0:n - 1], axis=axis)
+    nxt = np.take(x, np.r_[1:n, n - 1], axis=axis)
+    return (np.float32(1.0) - 2 * w) * x + w * (prev + nxt)
+
+
 def encode_only(linear_cf: np.ndarray) -> np.ndarray:
     """Sensor switched off: clip to [0, 1] and sRGB-encode; (3, H, W) in, (H, W, 3) float32 out."""
     return np.ascontiguousarray(np.moveaxis(linear_to_srgb(np.clip(linear_cf, 0.0, 1.0)), 0, -1))
@@ -119,7 +135,7 @@ def apply_sensor(linear_cf: np.ndarray, draw: SensorDraw, rng: np.random.Generat
     """
     rows_sigma, cols_sigma = ((draw.blur_along, draw.blur_across) if draw.scan_axis == "y"
                               else (draw.blur_across, draw.blur_along))
-    x = blur(linear_cf, rows_sigma, cols_sigma, axes=(1, 2))
+    x = _blur3(_blur3(linear_cf, rows_sigma, 1), cols_sigma, 2)
     gains = np.float32(draw.exposure) * np.asarray(draw.white_balance, np.float32)[:, None, None]
     eg = element_gain[None, None, :] if draw.scan_axis == "y" else element_gain[None, :, None]
     x = x * (gains * eg)

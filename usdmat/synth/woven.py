@@ -15,7 +15,7 @@ from usdmat.color import srgb_to_linear
 from usdmat.synth.layer import Context, Layer, hsv_colour, textile_colour
 from usdmat.synth.noise import band_noise, log_uniform, rotate, smoothstep, uniform
 
-__all__ = ["weave", "plain", "twill", "satin", "voile", "corduroy", "twill_pattern", "satin_pattern"]
+__all__ = ["corduroy", "plain", "satin", "satin_pattern", "twill", "twill_pattern", "voile", "weave"]
 
 _K = 64  # per-thread random tables repeat every _K threads
 
@@ -94,10 +94,11 @@ def weave(
     fu = (u - i).astype(np.float32)
     fv = (v - j).astype(np.float32)
     nj, ni = pattern.shape
-    p = pattern.astype(np.float32)
-    up = p[j % nj, i % ni]
-    up_v = p[(j + np.where(fv >= 0.5, 1, -1)) % nj, i % ni]  # next cell along the warp thread
-    up_u = p[j % nj, (i + np.where(fu >= 0.5, 1, -1)) % ni]  # next cell along the weft thread
+    p = pattern.astype(np.float32).ravel()
+    im, jm = i % ni, (j % nj) * ni
+    up = p.take(jm + im)
+    up_v = p.take(((j + np.where(fv >= 0.5, 1, -1)) % nj) * ni + im)  # next cell along the warp thread
+    up_u = p.take(jm + (i + np.where(fu >= 0.5, 1, -1)) % ni)  # next cell along the weft thread
     wv = 0.5 * smoothstep(0.3, 1.0, np.abs(fv - 0.5) * 2)
     wu = 0.5 * smoothstep(0.3, 1.0, np.abs(fu - 0.5) * 2)
     s_warp = up + (up_v - up) * wv
@@ -114,11 +115,13 @@ def weave(
 
     slub = band_noise(rng, shape, (2 * pitch[0] / ctx.texel, 12 * pitch[0] / ctx.texel), anisotropy=4.0,
                       angle_rad=angle + np.pi / 2, count=2) * np.float32(variation)
-    warp_c = warp_colours[i % _K] * (1 + slub[0])[..., None]
-    weft_c = weft_colours[j % _K] * (1 + slub[1])[..., None]
-    albedo = np.where(warp_top[..., None], warp_c, weft_c)
-    gap_c = 0.6 * (warp_c + weft_c) / 2
-    albedo = np.where(covered[..., None], albedo, gap_c)
+    albedo = np.empty(shape + (3,), np.float32)
+    iw, jf = i % _K, j % _K
+    sw, sf = 1 + slub[0], 1 + slub[1]
+    for c in range(3):  # per channel: 2-D gathers and selects are much faster than (H, W, 3) broadcasts
+        warp_c = warp_colours[:, c].take(iw) * sw
+        weft_c = weft_colours[:, c].take(jf) * sf
+        albedo[..., c] = np.where(covered, np.where(warp_top, warp_c, weft_c), 0.3 * (warp_c + weft_c))
 
     rough = np.full(shape, roughness, np.float32) + 0.05 * slub[0]
     spec = np.full(shape, specular, np.float32) * (0.6 + 0.4 * height / max(half, 1e-9))
@@ -143,14 +146,14 @@ def _common(rng, ctx: Context, pitch_range, fill_range, *, rough_range=None, spe
     pitch = log_uniform(rng, pitch_range) * 1e-3
     aspect = float(np.exp(rng.uniform(-0.25, 0.25)))  # warp and weft counts differ a little
     fill = (uniform(rng, fill_range), uniform(rng, fill_range))
-    return dict(
-        pitch=(pitch, pitch * aspect),
-        fill=fill,
-        thickness=uniform(rng, fc.weave_thickness_mm) * 1e-3,
-        roughness=uniform(rng, rough_range or fc.weave_roughness),
-        specular=uniform(rng, spec_range or fc.weave_specular),
-        variation=uniform(rng, ctx.config.layers.thread_colour_variation),
-    )
+    return {
+        "pitch": (pitch, pitch * aspect),
+        "fill": fill,
+        "thickness": uniform(rng, fc.weave_thickness_mm) * 1e-3,
+        "roughness": uniform(rng, rough_range or fc.weave_roughness),
+        "specular": uniform(rng, spec_range or fc.weave_specular),
+        "variation": uniform(rng, ctx.config.layers.thread_colour_variation),
+    }
 
 
 def _colours(rng, ctx: Context, variation: float, warp=None, weft=None):
