@@ -461,7 +461,7 @@ def test_worker_killed_mid_task_loses_nothing(tmp_path, mixed_inputs, models_dir
         inputs, lib, scheduler=scheduler, models_dir=models_dir, progress=False)), daemon=True)
     runner.start()
     deadline = time.monotonic() + 60
-    while not (started := list((lib / library.STAGING_DIR).glob("*"))):  # a task is inside its deliberate delay
+    while not any((lib / library.STAGING_DIR).glob("*")):  # the task is inside its deliberate delay
         assert time.monotonic() < deadline and runner.is_alive(), "no task started"
         time.sleep(0.05)
     with Client(scheduler, timeout="20s") as client:
@@ -481,7 +481,7 @@ def test_worker_killed_mid_task_loses_nothing(tmp_path, mixed_inputs, models_dir
     _assert_library_usda_composes(lib, ["denim"])
 
 
-def test_ctrl_c_cancels_cleanly_and_a_rerun_resumes(tmp_path, mixed_inputs, models_dir):
+def test_ctrl_c_cancels_cleanly_and_a_rerun_resumes(tmp_path, mixed_inputs, models_dir, capsys):
     """`usdmat batch` in its own process group gets SIGINT (what a terminal's Ctrl-C sends) after the first asset.
 
     With one single-threaded worker, one of the two other scans is converting at that moment (it may still finish
@@ -514,7 +514,10 @@ def test_ctrl_c_cancels_cleanly_and_a_rerun_resumes(tmp_path, mixed_inputs, mode
         if entry["status"] == "pending":
             assert not (lib / name).exists()
 
+    capsys.readouterr()
     assert cli.main(["batch", *inputs, "-o", str(lib), "--workers", "1", "--models", str(models_dir),
-                     "--quiet"]) == 0
-    after = {n: e["status"] for n, e in _entries(lib).items()}
-    assert after == {n: "skipped" if s == "done" else "done" for n, s in status.items()}
+                     "--json"]) == 0
+    printed = json.loads(capsys.readouterr().out)  # --json: the summary on stdout, nothing else there
+    expected = {n: "skipped" if s == "done" else "done" for n, s in status.items()}
+    assert {a["name"]: a["status"] for a in printed["assets"]} == expected and printed["ok"] is True
+    assert {n: e["status"] for n, e in _entries(lib).items()} == expected

@@ -478,7 +478,7 @@ def run_job(spec: dict, convert_fn=None) -> dict:
     staging = library_dir / STAGING_DIR / f"{name}-{uuid.uuid4().hex[:12]}"
     staging.mkdir(parents=True)
     base = {"name": name, "source": spec["source"], "content_hash": spec["content_hash"], "key": spec["key"],
-                "worker": f"{socket.gethostname()}:{os.getpid()}"}
+            "worker": f"{socket.gethostname()}:{os.getpid()}"}
     try:
         delay = float(os.environ.get(TASK_DELAY_ENV, "0") or 0)
         if delay > 0:  # test hook (see TASK_DELAY_ENV): the staging folder shows the task has started
@@ -763,8 +763,8 @@ def _run_on_dask(todo, results, *, library_dir, options, models, models_dir, wor
         if client is not None and live:
             try:
                 client.cancel(list(live.values()))
-            except Exception:  # noqa: BLE001 - closing the cluster below stops the tasks anyway
-                pass
+            except Exception as exc:  # noqa: BLE001 - closing the cluster below stops the tasks anyway
+                _log.debug("cancelling the batch's tasks failed: %s", exc)
         raise
     finally:
         if client is not None:
