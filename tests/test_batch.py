@@ -1,11 +1,13 @@
 """`usdmat batch` / usdmat.library: planning, the worker task, the library index, and batches on real Dask clusters.
 
-The first part runs without Dask: input expansion, naming, job keys, and `run_job` with a stand-in convert
-(`fake_convert`, which writes the files an asset has, in the same atomic way) to pin the order of writes. The second
-part runs the real `usdmat.pipeline.convert` with the small ONNX models of tests/onnx_fixtures.py on an embedded
-LocalCluster, and on a `dask scheduler` + `dask worker` pair started here as processes on 127.0.0.1 (random ports,
-no dashboard, torn down by their fixtures), one of whose workers is killed with SIGKILL in the middle of a task.
-Scans are 64x64 and clusters have one single-threaded worker, so the file runs in well under a minute and a half.
+The first part runs without Dask: input expansion, naming, job keys, skipping, and `run_job` with a stand-in
+convert (`fake_convert`, which writes the files an asset has, in the same atomic way) to pin the order of writes.
+The second part runs the real `usdmat.pipeline.convert` with the small ONNX models of tests/onnx_fixtures.py: on an
+embedded LocalCluster; on a `dask scheduler` + `dask worker` pair started here as processes on 127.0.0.1 (random
+ports, no dashboard, torn down by their fixtures), one of whose worker processes is killed with SIGKILL in the middle
+of a task; and as `python -m usdmat batch` interrupted with SIGINT. Slowness is injected only through
+`library.TASK_DELAY_ENV`. Scans are 64x64 and every cluster has one single-threaded worker, so the file stays near
+a minute on two busy cores.
 """
 
 from __future__ import annotations

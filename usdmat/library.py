@@ -493,12 +493,14 @@ def run_job(spec: dict, convert_fn=None) -> dict:
             report = convert_fn(spec["source"], staging, name=name, threads=threads,
                                 models_dir=spec.get("models_dir"), **spec["options"])
         except UsdmatError as exc:
-            return dict(base, status="failed", error=str(exc), error_type=type(exc).__name__)
+            return dict(base, status="failed", error=str(exc), error_type=type(exc).__name__,
+                        timings={"task": time.perf_counter() - start})
         asset_dir = Path(report.asset_dir)
         if not report.ok:
             errors = [f.get("message", str(f)) for f in report.validation if f.get("severity") == "error"]
             return dict(base, status="failed", error_type="ValidationError",
-                        error=f"the asset failed validation: {'; '.join(errors[:3]) or 'see report.json'}")
+                        error=f"the asset failed validation: {'; '.join(errors[:3]) or 'see report.json'}",
+                        timings={"task": time.perf_counter() - start})
         files = _relative_files(report, asset_dir, name)
         thumb = library_index.write_thumbnail(asset_dir, name)
         if thumb is not None:
