@@ -150,6 +150,13 @@ def gemm_gflops(threads: int, n: int = 2048, repeats: int = 5) -> float:
     return 2.0 * n**3 / best / 1e9
 
 
+def _load() -> str:
+    try:
+        return " ".join(f"{v:.2f}" for v in os.getloadavg())
+    except OSError:
+        return "unknown"
+
+
 def _timed(fn) -> float:
     t0 = time.perf_counter()
     fn()
@@ -275,6 +282,7 @@ def main(argv=None) -> int:
         tmp = Path(tmp_name)
         folder, which = models_dir(tmp)
         print(f"models: {which}")
+        print(f"machine: {os.cpu_count()} CPUs, load average {_load()} (1/5/15 min) before the conversion")
         scan = tmp / "scan_1200ppi.tif"
         t0 = time.perf_counter()
         make_scan(scan, args.size, args.ppi)
@@ -298,7 +306,8 @@ def main(argv=None) -> int:
             return 1
         res = json.loads(proc.stdout.strip().splitlines()[-1])
         t = res["timings"]
-        print(f"\nconversion on {args.threads} threads: {res['wall']:.1f} s wall, asset valid: {res['ok']}")
+        print(f"\nconversion on {args.threads} threads: {res['wall']:.1f} s wall, asset valid: {res['ok']}; "
+              f"load average {_load()} after it (other work on this machine slows every stage)")
         for key in ("models", "read", "delight.encode", "delight.fine", "delight.coarse", "delight.decode",
                     "delight", "svbsdf.encode", "svbsdf.network", "svbsdf.decode", "svbsdf", "export"):
             if key in t:

@@ -11,7 +11,7 @@ import pytest
 torch = pytest.importorskip("torch")
 pytest.importorskip("usdmat.synth.dataset")
 
-from usdmat.cli import main  # noqa: E402
+from usdmat.cli import main
 
 
 @pytest.fixture(scope="module")

@@ -14,17 +14,24 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from conftest import TOL, assert_close  # noqa: E402
+from conftest import TOL, assert_close
 
-from usdmat import material  # noqa: E402
-from usdmat.color import srgb_to_linear  # noqa: E402
-from usdmat.errors import ConfigError  # noqa: E402
-from usdmat.train import losses as L  # noqa: E402
-from usdmat.train import shading  # noqa: E402
-from usdmat.train.config import config_from_dict, load_config  # noqa: E402
-from usdmat.train.data import Bank, BankSampler, channel_stats  # noqa: E402
-from usdmat.train.networks import (SVBSDF_OUTPUTS, PatchDiscriminator, ResidualUNet, SvbsdfNet,  # noqa: E402
-                                   conv_flops_per_pixel, count_parameters, receptive_field)
+from usdmat import material
+from usdmat.color import srgb_to_linear
+from usdmat.errors import ConfigError
+from usdmat.train import losses as L
+from usdmat.train import shading
+from usdmat.train.config import config_from_dict, load_config
+from usdmat.train.data import Bank, BankSampler, channel_stats
+from usdmat.train.networks import (
+    SVBSDF_OUTPUTS,
+    PatchDiscriminator,
+    ResidualUNet,
+    SvbsdfNet,
+    conv_flops_per_pixel,
+    count_parameters,
+    receptive_field,
+)
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIGS = ROOT / "configs"
@@ -164,11 +171,11 @@ def test_elliptical_grid_inverse(rng):
 def _random_maps(rng, h=6, w=5):
     n = rng.normal(0, 0.4, (h, w, 3)).astype(np.float32)
     n[..., 2] = 1.0
-    return dict(albedo=rng.uniform(0, 1, (h, w, 3)).astype(np.float32), normal=material.normalize(n),
-                roughness=rng.uniform(0.05, 1, (h, w)).astype(np.float32),
-                specular=rng.uniform(0, 1, (h, w)).astype(np.float32),
-                transmittance=rng.uniform(0, 1, (h, w)).astype(np.float32),
-                opacity=(rng.uniform(0, 1, (h, w)) > 0.3).astype(np.float32))
+    return {"albedo": rng.uniform(0, 1, (h, w, 3)).astype(np.float32), "normal": material.normalize(n),
+            "roughness": rng.uniform(0.05, 1, (h, w)).astype(np.float32),
+            "specular": rng.uniform(0, 1, (h, w)).astype(np.float32),
+            "transmittance": rng.uniform(0, 1, (h, w)).astype(np.float32),
+            "opacity": (rng.uniform(0, 1, (h, w)) > 0.3).astype(np.float32)}
 
 
 def _chw(m: dict) -> dict:

@@ -98,18 +98,29 @@ class Svbsdf:
             "roughness": (np.asarray(self.roughness, dtype=np.float32), (h, w), 0.0, 1.0),
             "specular": (np.asarray(self.specular, dtype=np.float32), (h, w), 0.0, 1.0),
             "transmittance": (np.asarray(self.transmittance, dtype=np.float32), (h, w), 0.0, 1.0),
-            "opacity": (np.asarray(self.opacity).astype(bool), (h, w), None, None),
+            "opacity": (np.asarray(self.opacity).astype(bool, copy=False), (h, w), None, None),
         }
         for name, (arr, shape, lo, hi) in arrays.items():
             _check(name, arr, shape, lo, hi)
-            arr = np.clip(arr, lo, hi) if lo is not None else arr
+            if lo is not None and arr.size and (float(arr.min()) < lo or float(arr.max()) > hi):
+                arr = np.clip(arr, lo, hi)  # within the tolerance of _check, but outside: clip (a copy)
+            else:
+                # Already float32 (bool) and in range: no copy (a 22 MP material is 0.8 GB of maps). The Svbsdf keeps
+                # a read-only view; the caller's array keeps its own flags, so pass copies of arrays you will
+                # keep modifying.
+                arr = arr.view()
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
-        lengths = np.linalg.norm(self.normal, axis=-1)
-        if np.abs(lengths - 1.0).max(initial=0.0) > 1e-3:
-            raise InputError("Svbsdf.normal: vectors must have unit length (renormalise before building an Svbsdf)")
-        if np.any(self.normal[..., 2] < -1e-6):
-            raise InputError("Svbsdf.normal: tangent-space normals must point out of the surface (z >= 0)")
+        band = 256  # rows per band: the checks below need no full-size temporaries
+        for r0 in range(0, h, band):
+            normal = self.normal[r0:r0 + band]
+            lengths = np.linalg.norm(normal, axis=-1)
+            if np.abs(lengths - 1.0).max(initial=0.0) > 1e-3:
+                raise InputError("Svbsdf.normal: vectors must have unit length (renormalise before building an "
+                                 "Svbsdf)")
+        for r0 in range(0, h, band):
+            if np.any(self.normal[r0:r0 + band, :, 2] < -1e-6):
+                raise InputError("Svbsdf.normal: tangent-space normals must point out of the surface (z >= 0)")
         ts = float(self.texel_size)
         if not np.isfinite(ts) or ts <= 0:
             raise InputError(f"Svbsdf.texel_size must be a positive number of metres per pixel, got {self.texel_size}")

@@ -11,7 +11,7 @@ __all__ = ["EXAMPLE", "HELP", "add_arguments", "run"]
 
 HELP = "Evaluate delight.onnx / svbsdf.onnx on a synth-layout dataset: PSNR/SSIM/ΔE/FLIP and per-map/render errors."
 EXAMPLE = """\
-usdmat synth val/ --count 100 --seed 7000000 --pool-split val
+usdmat synth -o val/ --count 100 --seed 7 --pool val
 usdmat eval val/
 usdmat eval val/ --models runs/delight --json > eval.json
 """

@@ -46,8 +46,8 @@ def run(args) -> int:
     # times slower (measured here: 5 s instead of 0.9 s for one U-Net step). Must be set before torch loads.
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     try:
-        import torch  # noqa: F401
         import onnx  # noqa: F401
+        import torch  # noqa: F401
     except ImportError as exc:
         raise ConfigError(f"training needs PyTorch and onnx ({exc.name} is missing): "
                           "pip install 'usdmat[train]'") from None

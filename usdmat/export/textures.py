@@ -12,6 +12,8 @@ Encodings (what a renderer must undo, and what the USD and MaterialX networks do
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -35,23 +37,60 @@ def texture_files(name: str, *, exr: bool = False) -> dict[str, str]:
     return files
 
 
+def _encoders(svbsdf: Svbsdf) -> dict[str, tuple[int, object]]:
+    """Role -> (channels, rows(y0, y1) -> float32 pixels of rows y0..y1 in [0, 1]), the encodings of the module
+    docstring computed one band of rows at a time (every encoding is per pixel, so bands equal the whole)."""
+    albedo, normal, opacity = svbsdf.albedo, svbsdf.normal, svbsdf.opacity
+
+    def basecolor(y0, y1):
+        out = np.empty((y1 - y0, albedo.shape[1], 4), np.float32)
+        out[..., :3] = linear_to_srgb(albedo[y0:y1])
+        out[..., 3] = opacity[y0:y1]
+        return np.clip(out, 0.0, 1.0, out=out)
+
+    def encoded_normal(y0, y1):
+        out = normal[y0:y1] * np.float32(0.5)
+        out += np.float32(0.5)
+        return np.clip(out, 0.0, 1.0, out=out)
+
+    def plane(arr):
+        return lambda y0, y1: np.asarray(arr[y0:y1], dtype=np.float32)
+
+    return {
+        "basecolor": (4, basecolor),
+        "normal": (3, encoded_normal),
+        "roughness": (1, plane(svbsdf.roughness)),
+        "specular": (1, plane(svbsdf.specular)),
+        "transmittance": (1, plane(svbsdf.transmittance)),
+        "opacity": (1, lambda y0, y1: opacity[y0:y1].astype(np.float32)),
+    }
+
+
 def encode_maps(svbsdf: Svbsdf) -> dict[str, np.ndarray]:
     """The pixel values each PNG stores, as float32 in [0, 1] before quantisation.
+
+    The exporter itself encodes and writes band by band (the same values, without holding every encoded map);
+    this whole-image form is for inspection and tests.
 
     Returns
     -------
     dict with basecolor (H, W, 4), normal (H, W, 3), roughness / specular / transmittance / opacity (H, W).
     """
-    opacity = svbsdf.opacity.astype(np.float32)
-    basecolor = np.concatenate([linear_to_srgb(svbsdf.albedo), opacity[..., None]], axis=-1)
-    return {
-        "basecolor": np.clip(basecolor, 0.0, 1.0),
-        "normal": np.clip(svbsdf.normal * 0.5 + 0.5, 0.0, 1.0).astype(np.float32),
-        "roughness": svbsdf.roughness.astype(np.float32),
-        "specular": svbsdf.specular.astype(np.float32),
-        "transmittance": svbsdf.transmittance.astype(np.float32),
-        "opacity": opacity,
-    }
+    h = svbsdf.shape[0]
+    maps = {}
+    for role, (channels, rows) in _encoders(svbsdf).items():
+        arr = rows(0, h)
+        maps[role] = arr if channels > 1 else arr.reshape(arr.shape[:2])
+    return maps
+
+
+def _writer_threads(count: int) -> int:
+    """Threads for writing `count` maps: one per CPU this process may use (zlib and numpy release the GIL)."""
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        cpus = os.cpu_count() or 1
+    return max(1, min(count, cpus))
 
 
 def _resize(pixels: np.ndarray, size: tuple[int, int], filtername: str) -> np.ndarray:
@@ -135,6 +174,7 @@ class TexturesExporter:
             Uses `bits` (8 or 16) and `exr`.
         """
         from usdmat import imageio
+        from usdmat.imageio.write import write_png_bands
 
         bits = int(getattr(options, "bits", 8))
         if bits not in (8, 16):
@@ -144,10 +184,29 @@ class TexturesExporter:
         root = Path(asset_dir)
         (root / TEXTURE_DIR).mkdir(parents=True, exist_ok=True)
         ppi = svbsdf.ppi
-        maps = encode_maps(svbsdf)
+        h, w = svbsdf.shape
+        encoders = _encoders(svbsdf)
         depth = {"basecolor": 8, "opacity": 8}  # sRGB colour and a binary mask gain nothing from 16 bits
-        for role in MAP_ROLES:
-            imageio.write_png(root / files[role], maps[role], bits=depth.get(role, bits), ppi=ppi)
+
+        def write(role):
+            channels, rows = encoders[role]
+            write_png_bands(root / files[role], (h, w, channels), rows, bits=depth.get(role, bits), ppi=ppi)
+
+        # Each map is encoded and compressed one band of rows at a time (memory: a few bands, not seven full-size
+        # encoded copies), and the maps are written in parallel threads: zlib and numpy release the GIL. Every
+        # file is atomic on its own, and the asset folder around them is (export_asset), so a failure leaves nothing.
+        threads = _writer_threads(len(MAP_ROLES))
+        if threads == 1:
+            for role in MAP_ROLES:
+                write(role)
+        else:
+            pool = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="usdmat-png")
+            try:
+                futures = [pool.submit(write, role) for role in MAP_ROLES]  # largest maps first
+                for future in futures:
+                    future.result()  # the first failure (in role order) is raised; queued maps are dropped
+            finally:
+                pool.shutdown(wait=True, cancel_futures=True)
         if exr:
             channels = {
                 "albedo": svbsdf.albedo,

@@ -55,6 +55,8 @@ _MAGIC = {
 }
 _EXTENSIONS = {".tif": "tiff", ".tiff": "tiff", ".png": "png", ".jpg": "jpeg", ".jpeg": "jpeg", ".exr": "openexr"}
 _LUMA = np.array([0.2126, 0.7152, 0.0722], dtype=np.float32)
+#: rows per band for whole-image passes (checks, colour conversion): 256 rows of a 4724-wide RGB float image = 14 MB
+_BAND = 256
 
 
 
@@ -214,7 +216,8 @@ def _select_channels(px: np.ndarray, names: tuple, alpha: int, mode: str) -> tup
     else:
         upper = [n.upper() for n in names]
         idx = [upper.index(c) for c in "RGB"] if all(c in upper for c in "RGB") else [0, 1, 2]
-        rgb = px[..., idx]
+        # channels already in R, G, B order: a view (a 22 MP float scan is 270 MB; a fancy-indexed copy doubles it)
+        rgb = px[..., :3] if idx == [0, 1, 2] else px[..., idx]
         a_idx = alpha if 0 <= alpha < nch and alpha not in idx else (upper.index("A") if "A" in upper else -1)
         a = px[..., a_idx] if a_idx >= 0 else None
         grey = None
@@ -230,6 +233,11 @@ def _select_channels(px: np.ndarray, names: tuple, alpha: int, mode: str) -> tup
     if a is None:
         a = np.ones(rgb.shape[:2], np.float32)
     return np.concatenate([rgb, a[..., None]], axis=2), ("R", "G", "B", "A")
+
+
+def _all_finite(px: np.ndarray) -> bool:
+    """np.isfinite(px).all() in row bands (no full-size boolean temporary)."""
+    return all(bool(np.isfinite(px[r0:r0 + _BAND]).all()) for r0 in range(0, px.shape[0], _BAND))
 
 
 def read_image(path, *, channels: str = "rgb", max_pixels: int = DEFAULT_MAX_PIXELS,
@@ -305,7 +313,7 @@ def read_image(path, *, channels: str = "rgb", max_pixels: int = DEFAULT_MAX_PIX
     finally:
         inp.close()
     px = np.asarray(px, dtype=np.float32).reshape(h, w, -1)
-    if dtype in ("half", "float"):
+    if dtype in ("half", "float") and not _all_finite(px):
         bad = ~np.isfinite(px)
         if bad.any():
             count = int(bad.any(axis=2).sum())
@@ -355,9 +363,17 @@ def to_linear(data: ImageData) -> np.ndarray:
     if cfg.equivalent(space, LINEAR_COLORSPACE) or cfg.isData(space):
         # Already linear Rec.709, or tagged as raw data: there is nothing to decode.
         return np.array(rgb, dtype=np.float32, copy=True)
-    buf = oiio.ImageBuf(np.ascontiguousarray(rgb, dtype=np.float32))
-    out = oiio.ImageBufAlgo.colorconvert(buf, space, LINEAR_COLORSPACE)
-    if out.has_error:
-        raise InputError(f"{data.path}: cannot convert colour space {space!r} to linear: {out.geterror()}")
-    return np.asarray(out.get_pixels(oiio.FLOAT), dtype=np.float32).reshape(rgb.shape)
+    # In row bands: the conversion is per pixel, so bands give the same values as one whole-image call, while the
+    # ImageBuf copies (in, out, get_pixels) stay a band each instead of three full-size images (0.8 GB at 22 MP).
+    h = rgb.shape[0]
+    result = np.empty(rgb.shape, np.float32)
+    for r0 in range(0, h, _BAND):
+        band = rgb[r0:r0 + _BAND]
+        buf = oiio.ImageBuf(np.ascontiguousarray(band, dtype=np.float32))
+        out = oiio.ImageBufAlgo.colorconvert(buf, space, LINEAR_COLORSPACE)
+        if out.has_error:
+            raise InputError(f"{data.path}: cannot convert colour space {space!r} to linear: {out.geterror()}")
+        result[r0:r0 + _BAND] = np.asarray(out.get_pixels(oiio.FLOAT), dtype=np.float32).reshape(band.shape)
+        del buf, out
+    return result
 

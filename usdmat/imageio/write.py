@@ -12,7 +12,17 @@ import numpy as np
 from usdmat.errors import ExportError, InputError
 from usdmat.imageio.atomic import atomic_file
 
-__all__ = ["write_exr", "write_jpeg", "write_png", "write_tiff"]
+__all__ = ["PNG_COMPRESSION_LEVEL", "PNG_FILTER", "write_exr", "write_jpeg", "write_png", "write_png_bands",
+           "write_tiff"]
+
+#: zlib level of PNG files. libpng's default (6, with adaptive filtering) spent 60-70 s on the seven maps of a 22 MP
+#: asset; level 3 with the Sub filter is 3-4x faster and the files are 3-13 % larger (measured on noisy and smooth
+#: maps, 8 and 16 bit). Pixel values are the same either way: PNG is lossless.
+PNG_COMPRESSION_LEVEL = 3
+#: libpng row filter: PNG_FILTER_SUB (0x10). Trying all five filters per row (the default) costs more than it saves.
+PNG_FILTER = 0x10
+#: rows per band when quantising and writing: a 4724-wide RGBA float band of 256 rows is 19 MB
+_BAND = 256
 
 
 def _oiio():
@@ -42,8 +52,8 @@ def _quantise(arr: np.ndarray, bits: int) -> np.ndarray:
     return arr.astype(np.float32)
 
 
-def _spec(oiio, arr: np.ndarray, typedesc, ppi, attributes) -> object:
-    h, w, c = arr.shape
+def _spec(oiio, shape: tuple, typedesc, ppi, attributes) -> object:
+    h, w, c = shape
     spec = oiio.ImageSpec(w, h, c, typedesc)
     if c == 2:
         spec.channelnames = ("Y", "A")
@@ -68,7 +78,7 @@ def _spec(oiio, arr: np.ndarray, typedesc, ppi, attributes) -> object:
 
 def _write_oiio(path, arr: np.ndarray, typedesc, *, ppi=None, attributes=None, extra=None) -> None:
     oiio = _oiio()
-    spec = _spec(oiio, arr, typedesc, ppi, attributes)
+    spec = _spec(oiio, arr.shape, typedesc, ppi, attributes)
     for key, value in (extra or {}).items():
         spec.attribute(key, value)
     with atomic_file(path) as tmp:
@@ -82,6 +92,87 @@ def _write_oiio(path, arr: np.ndarray, typedesc, *, ppi=None, attributes=None, e
                 raise ExportError(f"{path}: write failed: {out.geterror()}")
         finally:
             out.close()
+
+
+def _image_shape(pixels, what: str, max_channels: int = 4) -> np.ndarray:
+    """`pixels` as an (H, W, C) array in its own dtype (a view, no copy); InputError for a shape a file cannot hold."""
+    arr = np.asarray(pixels)
+    if arr.ndim == 2:
+        arr = arr[..., None]
+    if arr.ndim != 3 or not 1 <= arr.shape[2] <= max_channels or arr.shape[0] < 1 or arr.shape[1] < 1:
+        raise InputError(f"{what}: expected (H, W) or (H, W, C) pixels with 1-{max_channels} channels, "
+                         f"got shape {arr.shape}")
+    return arr
+
+
+def _png_band(band, what: str, bits: int) -> np.ndarray:
+    """One band of float pixels, checked finite, clipped and quantised: `_as_image` + `_quantise` on a band."""
+    band = np.asarray(band, dtype=np.float32)
+    if not np.all(np.isfinite(band)):
+        raise InputError(f"{what}: pixels contain NaN or Inf")
+    return _quantise(np.clip(band, 0.0, 1.0), bits)
+
+
+def _write_png_rows(path, shape: tuple, bits: int, ppi, rows) -> None:
+    """Open an atomic PNG of `shape` and write the quantised bands `rows(y0, y1)` returns, top to bottom."""
+    oiio = _oiio()
+    h, w, c = shape
+    spec = _spec(oiio, shape, oiio.UINT8 if bits == 8 else oiio.UINT16, ppi, None)
+    spec.attribute("png:compressionLevel", PNG_COMPRESSION_LEVEL)
+    spec.attribute("png:filter", PNG_FILTER)
+    with atomic_file(path) as tmp:
+        out = oiio.ImageOutput.create(str(tmp))
+        if out is None:
+            raise ExportError(f"{path}: no OpenImageIO writer for this extension: {oiio.geterror()}")
+        try:
+            if not out.open(str(tmp), spec):
+                raise ExportError(f"{path}: cannot open for writing: {out.geterror()}")
+            for y0 in range(0, h, _BAND):
+                y1 = min(y0 + _BAND, h)
+                if not out.write_scanlines(y0, y1, 0, np.ascontiguousarray(rows(y0, y1))):
+                    raise ExportError(f"{path}: write failed: {out.geterror()}")
+        finally:
+            out.close()
+
+
+def write_png_bands(path, shape, bands, *, bits: int = 8, ppi: float | None = None) -> None:
+    """Write a PNG, atomically, from row bands, so that the whole image is never held in memory.
+
+    Same files as :func:`write_png`; for maps computed band by band (the exporter's textures).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    shape : (H, W, C), C in 1-4
+    bands : callable (y0, y1) -> (y1 - y0, W, C) or (y1 - y0, W) float pixels in [0, 1] (clipped), written as
+        given (no colour transform); called once per band of rows, top to bottom
+    bits : {8, 16}
+    ppi : float, optional
+        Stored in the pHYs chunk.
+
+    Raises
+    ------
+    InputError
+        Bad bits, shape or ppi, or a band with NaN/Inf or the wrong shape (then no file is left).
+    ExportError
+        The file cannot be written; nothing is left behind.
+    """
+    if bits not in (8, 16):
+        raise InputError(f"write_png: bits must be 8 or 16, got {bits}")
+    what = f"write_png({path})"
+    h, w, c = (int(v) for v in shape)
+    if not 1 <= c <= 4 or h < 1 or w < 1:
+        raise InputError(f"{what}: expected (H, W) or (H, W, C) pixels with 1-4 channels, got shape {tuple(shape)}")
+
+    def rows(y0, y1):
+        band = np.asarray(bands(y0, y1))
+        if band.ndim == 2:
+            band = band[..., None]
+        if band.shape != (y1 - y0, w, c):
+            raise InputError(f"{what}: rows {y0}-{y1} came as shape {band.shape}, expected {(y1 - y0, w, c)}")
+        return _png_band(band, what, bits)
+
+    _write_png_rows(path, (h, w, c), bits, ppi, rows)
 
 
 def write_png(path, pixels, *, bits: int = 8, ppi: float | None = None) -> None:
@@ -98,8 +189,15 @@ def write_png(path, pixels, *, bits: int = 8, ppi: float | None = None) -> None:
     """
     if bits not in (8, 16):
         raise InputError(f"write_png: bits must be 8 or 16, got {bits}")
-    arr = _quantise(_as_image(pixels, f"write_png({path})"), bits)
-    _write_oiio(path, arr, _oiio().UINT8 if bits == 8 else _oiio().UINT16, ppi=ppi)
+    what = f"write_png({path})"
+    arr = _image_shape(pixels, what)
+    # Checked, clipped and quantised band by band: no full-size float32, clipped or quantised copy. Every band is
+    # checked before the file is opened, so bad pixels fail before anything is written, as they always did.
+    for y0 in range(0, arr.shape[0], _BAND):
+        band = np.asarray(arr[y0:y0 + _BAND], dtype=np.float32)
+        if not np.all(np.isfinite(band)):
+            raise InputError(f"{what}: pixels contain NaN or Inf")
+    _write_png_rows(path, arr.shape, bits, ppi, lambda y0, y1: _png_band(arr[y0:y1], what, bits))
 
 
 def write_tiff(path, pixels, *, bits: int = 16, ppi: float | None = None, attributes: dict | None = None) -> None:

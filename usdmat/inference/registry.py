@@ -113,10 +113,20 @@ class Model:
         """Output name -> channel count, in the contract's order."""
         return {name: OUTPUT_CHANNELS[self.info.kind][name] for name in self._output_names}
 
-    def run(self, batch: np.ndarray) -> dict[str, np.ndarray]:
-        """Run the network on one batch; see the class docstring for shapes."""
+    def run(self, batch: np.ndarray, *, release_memory: bool = False) -> dict[str, np.ndarray]:
+        """Run the network on one batch; see the class docstring for shapes.
+
+        `release_memory`: give the session's memory arena back to the system after this run (the last tile of a
+        pass), so an idle session does not keep its high-water mark.
+        """
         batch = np.ascontiguousarray(batch, dtype=np.float32)
-        results = self.session.run(self._output_names, {INPUT_NAME: batch})
+        options = None
+        if release_memory:
+            import onnxruntime as ort
+
+            options = ort.RunOptions()
+            options.add_run_config_entry("memory.enable_memory_arena_shrinkage", "cpu:0")
+        results = self.session.run(self._output_names, {INPUT_NAME: batch}, options)
         return dict(zip(self._output_names, results))
 
 

@@ -111,10 +111,18 @@ def get_session(path, *, threads: int | None = None, providers=None):
         opts.inter_op_num_threads = 1
         opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
         opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-        # no per-session arena: an arena keeps its high-water mark (about 1 GB for a small U-Net on a 1024² tile)
-        # for the session's lifetime, once per model; without it memory returns after every tile (measured: peak
-        # 0.68 GB instead of 1.05 GB for one session, same speed within the noise of this machine)
-        opts.enable_cpu_mem_arena = False
+        # A CPU arena: without one every tile's activations (hundreds of MB) are mmapped and page-faulted afresh,
+        # which cost 15-25 % more CPU time per tile (system time) on this machine. An arena keeps its high-water mark,
+        # so `Model.run(..., release_memory=True)` (the last tile of every tiled pass) shrinks it back: between
+        # passes a session holds next to nothing, and two models never hold their peaks at the same time.
+        opts.enable_cpu_mem_arena = True
+        # ...allocating tensor by tensor from it: the memory pattern (one planned block per run) grows the arena by
+        # powers of two, 0.81 GB instead of 0.59 GB for a 928² tile (no-arena peak 0.50 GB), at the same speed.
+        opts.enable_mem_pattern = False
+        # Intra-op threads sleep instead of spinning between operators: on a machine shared with other work
+        # spinning burns the cores the other threads need (measured on 2 busy cores, 928² tiles: median wall time
+        # -30 %, CPU time -15 %); the networks' operators are milliseconds long, so the wake-up latency is noise.
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
         opts.log_severity_level = 3  # onnxruntime's warnings about unused providers are noise for a user
         try:
             session = ort.InferenceSession(str(path), sess_options=opts, providers=list(chosen))

@@ -98,15 +98,27 @@ def estimate_svbsdf(delit, *, model=None, models_dir=None, threads: int | None =
         shape = resampled_shape(delit.shape, delit.ppi, work_ppi)
         linear = resample_image(delit.albedo, shape)
         meta["svbsdf_resampled"] = {"from_ppi": delit.ppi, "to_ppi": work_ppi, "shape": list(shape)}
-    x = encode_input(linear, info.input_mean, info.input_std)
-    del linear
     timings["svbsdf.encode"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     cb = None if progress is None else (lambda done, total: progress("svbsdf", done, total))
-    raw = infer(model, x, tile=tile, progress=cb)
-    del x
-    timings["svbsdf.network"] = time.perf_counter() - t0
+    # The input encoding is per pixel, so it runs on each tile (encode_tile) rather than on a full-size encoded
+    # copy of the image (270 MB at 22 MP, alive through the whole pass); the values the network sees are the same.
+    mean = np.asarray(info.input_mean, np.float32)
+    std = np.asarray(info.input_std, np.float32)
+
+    encode_s = [0.0]
+
+    def encode_tile(batch):
+        t = time.perf_counter()
+        out = encode_input(batch[0].transpose(1, 2, 0), mean, std).transpose(2, 0, 1)[None]
+        encode_s[0] += time.perf_counter() - t
+        return out
+
+    raw = infer(model, linear, tile=tile, progress=cb, encode=encode_tile)
+    del linear
+    timings["svbsdf.encode"] += encode_s[0]
+    timings["svbsdf.network"] = time.perf_counter() - t0 - encode_s[0]
 
     t0 = time.perf_counter()
     if work_ppi is not None:

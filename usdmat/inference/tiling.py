@@ -267,10 +267,17 @@ def run_tiled(
 
 
 def infer(model, image: np.ndarray, *, tile: int | None = None, blend: int = DEFAULT_BLEND,
-          halo: int | None = None, progress=None) -> dict[str, np.ndarray]:
+          halo: int | None = None, progress=None, encode=None) -> dict[str, np.ndarray]:
     """Tiled inference of a checked `usdmat.inference.registry.Model` on a standardised (H, W, 3) image.
 
-    The halo, size multiple and output channels come from the model's metadata.
+    The halo, size multiple and output channels come from the model's metadata. After the last tile the model's
+    memory arena is released (`Model.run(release_memory=True)`), so it is held only during the pass.
+
+    Parameters
+    ----------
+    encode : callable (1, C, th, tw) float32 -> (1, C, th, tw) float32, optional
+        A per-pixel encoding applied to every tile before the network, so that `image` can be passed unencoded and
+        no encoded full-size copy is made (per pixel, so encoding the reflected tile equals tiling the encoded image).
 
     Returns
     -------
@@ -279,4 +286,14 @@ def infer(model, image: np.ndarray, *, tile: int | None = None, blend: int = DEF
     info = model.info
     plan = plan_tiles(image.shape[:2], receptive_field=info.receptive_field, multiple=info.size_multiple,
                       tile=tile or DEFAULT_TILE, blend=blend, halo=halo)
-    return run_tiled(model.run, image, model.output_channels, plan, progress=progress)
+    done = [0]
+
+    def run(batch):
+        done[0] += 1
+        if encode is not None:
+            batch = encode(batch)
+        if done[0] == plan.count:
+            return model.run(batch, release_memory=True)
+        return model.run(batch)
+
+    return run_tiled(run, image, model.output_channels, plan, progress=progress)

@@ -39,10 +39,10 @@ def knit(rng: np.random.Generator, ctx: Context, angle: float) -> tuple[Layer, d
     wander *= np.float32(0.05)
     u = xr / np.float32(wale) + wander[0] + np.float32(rng.uniform(0, 16))
     v = yr / np.float32(course) + wander[1] + np.float32(rng.uniform(0, 16))
-    i = np.floor(u).astype(np.int64)
-    j = np.floor(v).astype(np.int64)
-    fu = (u - i).astype(np.float32) * np.float32(wale)
-    fv = (v - j).astype(np.float32) * np.float32(course)
+    fl_u, fl_v = np.floor(u), np.floor(v)
+    i, j = fl_u.astype(np.int64), fl_v.astype(np.int64)
+    fu = (u - fl_u) * np.float32(wale)  # u - floor(u) is exact in float32
+    fv = (v - fl_v) * np.float32(course)
     height = np.zeros(shape, np.float32)
     row = np.zeros(shape, np.int64)
     top = -0.3 * course
@@ -62,7 +62,7 @@ def knit(rng: np.random.Generator, ctx: Context, angle: float) -> tuple[Layer, d
     striped = rng.random() < 0.3
     palette = np.stack([base] + [textile_colour(rng) for _ in range(3)])
     course_colour = palette[rng.integers(0, 4, 64)] if striped else np.broadcast_to(base, (64, 3))
-    stitch_var = 1 + variation * rng.standard_normal((64, 64)).astype(np.float32)
+    stitch_var = 1 + variation * rng.standard_normal((64, 64)).astype(np.float32, copy=False)
     albedo = course_colour[row % 64] * stitch_var[row % 64, i % 64][..., None]
     albedo = np.where(covered[..., None], albedo, 0.6 * base)
     open_knit = rng.random() < 0.2
@@ -159,7 +159,7 @@ def leather(rng: np.random.Generator, ctx: Context, angle: float) -> tuple[Layer
     if rng.random() < 0.5:  # browns and tans
         base = hsv_colour(uniform(rng, (0.03, 0.1)), uniform(rng, (0.3, 0.8)), uniform(rng, (0.1, 0.75)))
     variation = uniform(rng, ctx.config.layers.thread_colour_variation)
-    per_cell = (1 + variation * rng.standard_normal(64 * 64).astype(np.float32))[cid % (64 * 64)]
+    per_cell = (1 + variation * rng.standard_normal(64 * 64).astype(np.float32, copy=False))[cid % (64 * 64)]
     dark = np.float32(uniform(rng, (0.6, 0.95)))
     shade = per_cell * (1 - (1 - dark) * np.maximum(crease, pores))
     albedo = base[None, None, :] * shade[..., None]

@@ -112,11 +112,11 @@ def blend_layers(a: Layer, b: Layer, mask: np.ndarray) -> Layer:
     """``b`` where ``mask`` (H, W) bool, else ``a``; heights are kept (each part keeps its own relief)."""
     m3 = mask[..., None]
     return Layer(
-        height=np.where(mask, b.height, a.height).astype(np.float32),
-        albedo=np.where(m3, b.albedo, a.albedo).astype(np.float32),
-        roughness=np.where(mask, b.roughness, a.roughness).astype(np.float32),
-        specular=np.where(mask, b.specular, a.specular).astype(np.float32),
-        transmittance=np.where(mask, b.transmittance, a.transmittance).astype(np.float32),
+        height=np.where(mask, b.height, a.height).astype(np.float32, copy=False),
+        albedo=np.where(m3, b.albedo, a.albedo).astype(np.float32, copy=False),
+        roughness=np.where(mask, b.roughness, a.roughness).astype(np.float32, copy=False),
+        specular=np.where(mask, b.specular, a.specular).astype(np.float32, copy=False),
+        transmittance=np.where(mask, b.transmittance, a.transmittance).astype(np.float32, copy=False),
         opacity=np.where(mask, b.opacity, a.opacity),
         thickness=max(a.thickness, b.thickness),
     )

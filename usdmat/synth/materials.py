@@ -44,13 +44,18 @@ def normals_from_height(height: np.ndarray, texel: float) -> np.ndarray:
     """Unit tangent-space normals of a height field (OpenGL: +X right, +Y = image up = toward row 0).
 
     n ∝ (-dh/dx, -dh/dY, 1) with dh/dY = -dh/drow; central differences. (H, W, 3) float32.
+    Normalised plane by plane (the same arithmetic as on the stacked vector: |n|² = (gx² + gy²) + 1).
     """
     g_row, g_col = np.gradient(height.astype(np.float32), np.float32(texel))
+    norm = g_col * g_col
+    norm += g_row * g_row
+    norm += np.float32(1.0)
+    np.sqrt(norm, out=norm)
     n = np.empty(height.shape + (3,), np.float32)
-    n[..., 0] = -g_col
-    n[..., 1] = g_row
-    n[..., 2] = 1.0
-    n /= np.sqrt(np.sum(n * n, axis=-1, keepdims=True))
+    np.divide(g_col, norm, out=g_col)
+    np.negative(g_col, out=n[..., 0])
+    np.divide(g_row, norm, out=n[..., 1])
+    np.divide(np.float32(1.0), norm, out=n[..., 2])
     return n
 
 
@@ -80,7 +85,7 @@ def _real_base(rng, layer: Layer, ctx: Context) -> dict:
     lum = luminance(layer.albedo)
     rel = lum / max(float(lum.mean()), 1e-6)
     keep = uniform(rng, ctx.config.pool.base_structure_keep)
-    layer.albedo = (real * (rel ** np.float32(keep))[..., None]).astype(np.float32)
+    layer.albedo = (real * (rel ** np.float32(keep))[..., None]).astype(np.float32, copy=False)
     return dict(p, structure_keep=keep)
 
 
@@ -129,17 +134,17 @@ def _print(rng, layer: Layer, ctx: Context) -> dict:
     if pigment:
         cover = np.float32(uniform(rng, (0.7, 1.0)))
         mm = (m * cover)[..., None]
-        layer.albedo = (layer.albedo * (1 - mm) + colour * mm).astype(np.float32)
+        layer.albedo = (layer.albedo * (1 - mm) + colour * mm).astype(np.float32, copy=False)
         r_ink, s_ink = uniform(rng, (0.3, 0.8)), uniform(rng, (0.1, 0.6))
-        layer.roughness = (layer.roughness * (1 - m) + r_ink * m).astype(np.float32)
-        layer.specular = (layer.specular * (1 - m) + s_ink * m).astype(np.float32)
+        layer.roughness = (layer.roughness * (1 - m) + r_ink * m).astype(np.float32, copy=False)
+        layer.specular = (layer.specular * (1 - m) + s_ink * m).astype(np.float32, copy=False)
         ink_h = uniform(rng, (0.005, 0.05)) * 1e-3
-        layer.height = (layer.height + np.float32(ink_h) * m).astype(np.float32)
-        layer.transmittance = (layer.transmittance * (1 - 0.7 * m)).astype(np.float32)
+        layer.height = (layer.height + np.float32(ink_h) * m).astype(np.float32, copy=False)
+        layer.transmittance = (layer.transmittance * (1 - 0.7 * m)).astype(np.float32, copy=False)
         p.update(mode="pigment", cover=float(cover), ink_roughness=r_ink, ink_specular=s_ink, ink_height_mm=ink_h * 1e3)
     else:
         filt = colour / np.float32(max(float(np.max(colour)), 1e-3)) if not use_real else colour / np.float32(0.95)
-        layer.albedo = (layer.albedo * (1 - m[..., None] + m[..., None] * filt)).astype(np.float32)
+        layer.albedo = (layer.albedo * (1 - m[..., None] + m[..., None] * filt)).astype(np.float32, copy=False)
         p.update(mode="dye")
     return p
 
@@ -159,14 +164,14 @@ def _flyaways(rng, layer: Layer, ctx: Context) -> dict:
     local_top = ndimage.maximum_filter(layer.height, size=size, mode="nearest")
     fibre_h = local_top + np.float32(width_m) * cov
     on = cov > 0.05
-    layer.height = np.where(on, np.maximum(layer.height, fibre_h), layer.height).astype(np.float32)
+    layer.height = np.where(on, np.maximum(layer.height, fibre_h), layer.height).astype(np.float32, copy=False)
     colour = textile_colour(rng) if rng.random() < 0.3 else layer.albedo.reshape(-1, 3).mean(0) * np.float32(
         uniform(rng, (0.8, 1.25)))
     c = cov[..., None]
-    layer.albedo = (layer.albedo * (1 - c) + np.clip(colour, 0, 1) * c).astype(np.float32)
+    layer.albedo = (layer.albedo * (1 - c) + np.clip(colour, 0, 1) * c).astype(np.float32, copy=False)
     layer.opacity = layer.opacity | on
-    layer.roughness = np.where(on, np.float32(uniform(rng, (0.3, 0.7))), layer.roughness).astype(np.float32)
-    layer.specular = np.where(on, np.float32(uniform(rng, (0.2, 0.7))), layer.specular).astype(np.float32)
+    layer.roughness = np.where(on, np.float32(uniform(rng, (0.3, 0.7))), layer.roughness).astype(np.float32, copy=False)
+    layer.specular = np.where(on, np.float32(uniform(rng, (0.2, 0.7))), layer.specular).astype(np.float32, copy=False)
     return {"count": count, "length_px": length, "width_mm": width_m * 1e3}
 
 
@@ -181,7 +186,7 @@ def _wrinkles(rng, layer: Layer, ctx: Context) -> dict:
     level = uniform(rng, (-0.5, 0.5))
     fold = np.maximum(field - np.float32(level), 0) ** np.float32(1.3)
     fold /= max(float(fold.max()), 1e-6)
-    layer.height = (layer.height - np.float32(amp) * fold).astype(np.float32)
+    layer.height = (layer.height - np.float32(amp) * fold).astype(np.float32, copy=False)
     return {"amplitude_mm": amp * 1e3, "wavelength_px": wl, "anisotropy": aniso,
             "angle_deg": float(np.rad2deg(angle)), "level": level}
 
@@ -193,17 +198,17 @@ def finalise(layer: Layer, texel: float, config: SynthConfig, params: dict) -> M
     so that reflected + specular + transmitted energy (eq. 1's A + S·rho_spec + T·A) never exceeds 1.
     """
     lc = config.layers
-    albedo = np.clip(layer.albedo, *lc.albedo_range).astype(np.float32)
+    albedo = np.clip(layer.albedo, *lc.albedo_range).astype(np.float32, copy=False)
     amax = np.maximum(np.maximum(albedo[..., 0], albedo[..., 1]), albedo[..., 2])
     bound = np.float32(lc.specular_albedo_bound)
-    spec = np.clip(np.minimum(layer.specular, (1 - amax) / bound), 0, 1).astype(np.float32)
+    spec = np.clip(np.minimum(layer.specular, (1 - amax) / bound), 0, 1).astype(np.float32, copy=False)
     t_cap = np.clip((1 - amax - spec * bound) / amax, 0, 1)
-    trans = np.clip(np.minimum(layer.transmittance, t_cap), 0, 1).astype(np.float32)
-    rough = np.clip(layer.roughness, 0.02, 1).astype(np.float32)
+    trans = np.clip(np.minimum(layer.transmittance, t_cap), 0, 1).astype(np.float32, copy=False)
+    rough = np.clip(layer.roughness, 0.02, 1).astype(np.float32, copy=False)
     opacity = np.asarray(layer.opacity, bool)
-    height = layer.height.astype(np.float32)
+    height = np.asarray(layer.height, np.float32)
     top = float(height[opacity].max()) if opacity.any() else float(height.max())
-    height = (height - np.float32(top)).astype(np.float32)
+    height = (height - np.float32(top)).astype(np.float32, copy=False)
     normal = normals_from_height(height, texel)
     normal[~opacity] = (0.0, 0.0, 1.0)
     svbsdf = Svbsdf(albedo=albedo, normal=normal, roughness=rough, specular=spec, transmittance=trans,
@@ -250,7 +255,7 @@ def make_material(
         params["real_base"] = _real_base(rng, layer, ctx)
     if pool is not None and rng.random() < config.pool.relief_probability:
         relief, rparams = pool.sample_relief(rng, ctx.shape, texel)
-        layer.height = (layer.height + relief).astype(np.float32)
+        layer.height = (layer.height + relief).astype(np.float32, copy=False)
         params["real_relief"] = rparams
     if rng.random() < lc.print_probability:
         params["print"] = _print(rng, layer, ctx)

@@ -7,6 +7,8 @@ searched over 3x3 neighbours, fibres are short curves splatted with ``np.bincoun
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 from scipy import fft as sfft
 from scipy import ndimage
@@ -65,10 +67,22 @@ def rotate(x: np.ndarray, y: np.ndarray, angle_rad: float) -> tuple[np.ndarray, 
     return c * x + s * y, -s * x + c * y
 
 
-def _freqs(shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    fy = sfft.fftfreq(shape[0]).astype(np.float32)[:, None]
-    fx = sfft.rfftfreq(shape[1]).astype(np.float32)[None, :]
-    return fy, fx
+_FREQS: dict = {}
+
+
+def _freqs(shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Frequency grids of ``rfft2`` on ``shape`` (cached per process, read-only): fy (H, 1), fx (1, W//2+1) and
+    their isotropic f² = fx² + fy² (H, W//2+1)."""
+    key = tuple(int(v) for v in shape)
+    hit = _FREQS.get(key)
+    if hit is None:
+        fy = sfft.fftfreq(key[0]).astype(np.float32)[:, None]
+        fx = sfft.rfftfreq(key[1]).astype(np.float32)[None, :]
+        f2 = fx * fx + fy * fy
+        for arr in (fy, fx, f2):
+            arr.setflags(write=False)
+        hit = _FREQS[key] = (fy, fx, f2)
+    return hit
 
 
 def band_noise(
@@ -92,18 +106,34 @@ def band_noise(
     """
     short, long_ = max(float(wavelength_px[0]), 2.0), max(float(wavelength_px[1]), 2.0)
     short, long_ = min(short, long_), max(short, long_)
-    fy, fx = _freqs(shape)
-    c, s = np.float32(np.cos(angle_rad)), np.float32(np.sin(angle_rad))
-    along = (fx * c + fy * s) * np.float32(anisotropy)  # features long along the stretch -> low freq there
-    across = -fx * s + fy * c
-    f2 = along * along + across * across
+    fy, fx, f2_iso = _freqs(shape)
+    if anisotropy == 1.0 and angle_rad == 0.0:
+        f2 = f2_iso  # the rotation below is then exactly the identity
+    else:
+        c, s = np.float32(np.cos(angle_rad)), np.float32(np.sin(angle_rad))
+        along = (fx * c + fy * s) * np.float32(anisotropy)  # features long along the stretch -> low freq there
+        across = -fx * s + fy * c
+        f2 = along * along
+        f2 += across * across
     f_hi2, f_lo2 = np.float32(1.0 / short ** 2), np.float32(1.0 / long_ ** 2)
     amp = np.power(np.maximum(f2, f_lo2 * np.float32(1 / 16)), np.float32(-beta / 4.0))  # |f|^(-beta/2)
     # soft cuts above the shortest and below the longest wavelength (computed on f², no square roots)
-    amp *= np.exp(np.float32(-0.5) * f2 / f_hi2) * (1.0 - np.exp(np.float32(-0.5) * (f2 / f_lo2) ** 2))
+    hi = np.multiply(f2, np.float32(-0.5))
+    hi /= f_hi2
+    np.exp(hi, out=hi)
+    lo = np.divide(f2, f_lo2)
+    np.square(lo, out=lo)
+    lo *= np.float32(-0.5)
+    np.exp(lo, out=lo)
+    np.subtract(1.0, lo, out=lo)
+    hi *= lo
+    amp *= hi
     amp[0, 0] = 0.0
     white = rng.standard_normal((count,) + tuple(shape), dtype=np.float32)
-    out = sfft.irfft2(sfft.rfft2(white, workers=1) * amp, s=shape, workers=1).astype(np.float32)
+    spec = sfft.rfft2(white, workers=1)
+    del white
+    spec *= amp
+    out = sfft.irfft2(spec, s=shape, workers=1, overwrite_x=True).astype(np.float32, copy=False)
     out /= np.maximum(out.std(axis=(1, 2), keepdims=True), np.float32(1e-12))
     return out[0] if count == 1 else out
 
@@ -247,6 +277,20 @@ def splat_fibres(
     return cov_b.astype(np.float32), fibre_value.astype(np.float32)
 
 
+def _reflect(idx: np.ndarray, n: int) -> np.ndarray:
+    """Mirror-reflect integer indices into [0, n) (period 2n: ..., 1, 0 | 0, 1, ..., n-1 | n-1, ...)."""
+    lo, hi = int(idx.min()), int(idx.max())
+    if lo >= 0 and hi < n:
+        return idx
+    if lo >= -2 * n and hi < 2 * n:
+        # one fold each way: a = idx for idx >= 0, -1 - idx below (bitwise not); then a for a < n, 2n - 1 - a above
+        a = idx ^ (idx >> 63)
+        return np.minimum(a, (2 * n - 1) - a, out=a)
+    period = 2 * n
+    idx = np.mod(idx, period)
+    return np.where(idx >= n, period - 1 - idx, idx)
+
+
 def sample_bilinear(image: np.ndarray, rows: np.ndarray, cols: np.ndarray, lut: np.ndarray | None = None) -> np.ndarray:
     """Bilinear lookup with mirror-reflecting borders.
 
@@ -264,42 +308,55 @@ def sample_bilinear(image: np.ndarray, rows: np.ndarray, cols: np.ndarray, lut: 
     (H, W) or (H, W, C) float32 (channels last, like every map)
     """
     h, w = image.shape[-2:]
-
-    def reflect(idx, n):
-        period = 2 * n
-        idx = np.mod(idx, period)
-        return np.where(idx >= n, period - 1 - idx, idx)
-
-    r0 = np.floor(rows).astype(np.int64)
-    c0 = np.floor(cols).astype(np.int64)
-    fr = (rows - r0).astype(np.float32)
-    fc = (cols - c0).astype(np.float32)
-    ra, rb = reflect(r0, h) * w, reflect(r0 + 1, h) * w
-    ca, cb = reflect(c0, w), reflect(c0 + 1, w)
+    fl_r, fl_c = np.floor(rows), np.floor(cols)
+    fr = (rows - fl_r).astype(np.float32, copy=False)  # exact: a float minus its floor needs no rounding
+    fc = (cols - fl_c).astype(np.float32, copy=False)
+    r0, c0 = fl_r.astype(np.int64), fl_c.astype(np.int64)
+    ra = _reflect(r0, h) * w
+    rb = _reflect(r0 + 1, h) * w
+    ca = _reflect(c0, w)
+    cb = _reflect(c0 + 1, w)
     corners = (ra + ca, ra + cb, rb + ca, rb + cb)
-    weights = ((1 - fr) * (1 - fc), (1 - fr) * fc, fr * (1 - fc), fr * fc)
+    gr, gc = 1 - fr, 1 - fc
+    weights = (gr * gc, gr * fc, fr * gc, fr * fc)
+    tmp = np.empty(rows.shape, np.float32)
     if image.ndim == 3 and image.dtype == np.uint8 and image.shape[0] <= 4:
         # one gather per corner: the channels of a pixel packed into one uint32, unpacked with shifts
         packed = _packed(image)
-        out = np.zeros(rows.shape + (image.shape[0],), np.float32)
+        acc = [None] * image.shape[0]
         for idx, wgt in zip(corners, weights):
             px = packed.take(idx)
-            for ch in range(image.shape[0]):
-                code = (px >> np.uint32(8 * ch)) & np.uint32(255)
-                out[..., ch] += (lut.take(code) if lut is not None else code.astype(np.float32)) * wgt
-        return out
+            if _LITTLE_ENDIAN:  # channel c is byte c of each uint32: strided uint8 views, no shifts
+                codes = px.view(np.uint8).reshape(px.shape + (4,))
+                channels = [codes[..., ch] for ch in range(image.shape[0])]
+            else:
+                channels = [(px >> np.uint32(8 * ch)) & np.uint32(255) for ch in range(image.shape[0])]
+            for ch, code in enumerate(channels):
+                val = lut.take(code, out=tmp) if lut is not None else code.astype(np.float32)
+                if acc[ch] is None:  # 0 + v·w is v·w exactly
+                    acc[ch] = val * wgt
+                else:
+                    np.multiply(val, wgt, out=val)
+                    acc[ch] += val
+        return np.stack(acc, axis=-1)
     planes = image.reshape(-1, h * w) if image.ndim == 3 else image.reshape(1, h * w)
     out = np.empty(rows.shape + (planes.shape[0],), np.float32)
     for ch, plane in enumerate(planes):
-        acc = np.zeros(rows.shape, np.float32)
+        acc = None
         for idx, wgt in zip(corners, weights):
             px = plane.take(idx)
-            acc += (lut.take(px) if lut is not None else px.astype(np.float32)) * wgt
+            val = lut.take(px) if lut is not None else px.astype(np.float32, copy=False)
+            if acc is None:
+                acc = val * wgt
+            else:
+                np.multiply(val, wgt, out=val)
+                acc += val
         out[..., ch] = acc
     return out if image.ndim == 3 else out[..., 0]
 
 
 _PACKED: dict = {}
+_LITTLE_ENDIAN = sys.byteorder == "little"
 
 
 def _packed(image: np.ndarray) -> np.ndarray:

@@ -22,7 +22,7 @@ from scipy import fft as sfft
 from usdmat.color import srgb_to_linear
 from usdmat.errors import InputError
 from usdmat.synth.config import PoolConfig
-from usdmat.synth.noise import log_uniform, sample_bilinear, uniform
+from usdmat.synth.noise import _packed, log_uniform, sample_bilinear, uniform
 
 __all__ = [
     "SPLITS",
@@ -170,10 +170,14 @@ def _jitter_colour(rng, rgb: np.ndarray, cfg: PoolConfig) -> tuple[np.ndarray, d
     rot = np.eye(3) + np.sin(hue) * kx + (1 - np.cos(hue)) * (kx @ kx)  # Rodrigues
     grey = np.full((3, 3), 1 / 3)
     m = (grey + sat * (np.eye(3) - grey)) @ rot
-    out = np.clip(rgb @ m.T.astype(np.float32), 1e-4, None)
-    mean = float(out.mean())
-    out = mean * (out / mean) ** np.float32(con) * np.float32(bri)
-    return out.astype(np.float32), {"hue_deg": float(np.rad2deg(hue)), "saturation": sat, "contrast": con,
+    out = rgb @ m.T.astype(np.float32)
+    np.maximum(out, np.float32(1e-4), out=out)
+    mean = np.float32(out.mean())
+    out /= mean  # in place: the same float32 arithmetic as mean * (out / mean) ** con * bri
+    np.power(out, np.float32(con), out=out)
+    out *= mean
+    out *= np.float32(bri)
+    return out, {"hue_deg": float(np.rad2deg(hue)), "saturation": sat, "contrast": con,
                                     "brightness": bri}
 
 
@@ -224,7 +228,7 @@ class TexturePool:
         rows, cols, p = _coords(rng, shape, img.shape[1:], log_uniform(rng, self.config.zoom))
         rgb = sample_bilinear(img, rows, cols, lut=_SRGB_LUT)
         rgb, pj = _jitter_colour(rng, rgb, self.config)
-        return np.clip(rgb, 0.01, 0.95).astype(np.float32), dict(p, file=rel, **pj)
+        return np.clip(rgb, 0.01, 0.95, out=rgb), dict(p, file=rel, **pj)
 
     def sample_relief(self, rng: np.random.Generator, shape: tuple[int, int], texel: float
                       ) -> tuple[np.ndarray, dict]:
@@ -259,6 +263,6 @@ def warm(split: str | None = None) -> None:
     chosen = load_split()
     for side in (SPLITS if split is None else (split,)):
         for rel in chosen[side]["albedo"]:
-            _decode(rel)
+            _packed(_decode(rel))  # decoded and packed for `sample_bilinear`
         for rel in chosen[side]["normal"]:
             _relief(rel)

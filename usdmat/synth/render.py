@@ -177,8 +177,10 @@ def render_sample(
     shared: dict = {}
     lin_l = render_cf(mat.svbsdf, mat.height, illum_l, backing, albedo_cf=albedo_cf, lid_blur_max_px=lid_blur,
                       cache=shared)
-    lin_d = render_cf(mat.svbsdf, mat.height, illum_d, backing, albedo_cf=albedo_cf, lid_blur_max_px=lid_blur,
-                      cache=shared)
+    # the diffuse-lit clean set scans I_l with the dual lamp too: the same radiance (the sensor noise still differs)
+    lin_d = lin_l if illum_l is illum_d else render_cf(mat.svbsdf, mat.height, illum_d, backing, albedo_cf=albedo_cf,
+                                                        lid_blur_max_px=lid_blur, cache=shared)
+    del shared
 
     sensor = draw_sensor(rng_sensor, cfg.sensor, scan_axis=axis)
     n_elements = size

@@ -18,7 +18,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from scipy import ndimage
 
-from usdmat.color import linear_to_srgb
+from usdmat.color import _A, _THRESH_LIN, linear_to_srgb
 from usdmat.synth.config import SensorConfig
 from usdmat.synth.noise import log_uniform, uniform
 
@@ -93,16 +93,43 @@ def jpeg_roundtrip(encoded_u8: np.ndarray, quality: int) -> np.ndarray:
 def _blur3(x: np.ndarray, sigma: float, axis: int) -> np.ndarray:
     """Slight blur with the 3-tap kernel [w, 1 - 2w, w], w = sigma²/2: the same variance as a Gaussian of that sigma
     (exact for the sensor's sub-pixel range, sigma <= 0.8 px; larger sigma falls back to a Gaussian). Edges
-    replicate. Much cheaper than a general convolution."""
+    replicate. Much cheaper than a general convolution: slices of ``x``, no gathers."""
     if sigma <= 0.05:
         return x
     if sigma > 0.8:
         return ndimage.gaussian_filter1d(x, sigma, axis=axis, mode="nearest", truncate=3.0)
     w = np.float32(0.5 * sigma * sigma)
     n = x.shape[axis]
-    prev = np.take(x, np.r_[0, 0:n - 1], axis=axis)
-    nxt = np.take(x, np.r_[1:n, n - 1], axis=axis)
-    return (np.float32(1.0) - 2 * w) * x + w * (prev + nxt)
+
+    def sl(start, stop):
+        idx = [slice(None)] * x.ndim
+        idx[axis] = slice(start, stop)
+        return tuple(idx)
+
+    nb = np.empty(x.shape, np.float32)  # prev + next, edges replicated
+    if n > 1:
+        np.add(x[sl(0, n - 2)], x[sl(2, n)], out=nb[sl(1, n - 1)])
+        np.add(x[sl(0, 1)], x[sl(1, 2)], out=nb[sl(0, 1)])
+        np.add(x[sl(n - 2, n - 1)], x[sl(n - 1, n)], out=nb[sl(n - 1, n)])
+    else:
+        np.add(x, x, out=nb)
+    nb *= w
+    centre = (np.float32(1.0) - 2 * w) * x
+    centre += nb
+    return centre
+
+
+def _encode_unit(x: np.ndarray) -> np.ndarray:
+    """`usdmat.color.linear_to_srgb` of an (already clipped) float32 array in [0, 1]: the same float32 arithmetic,
+    fewer passes. The power runs on max(x, threshold), so the exact zeros of clipped pixels (a slow path of the
+    vectorised power) never reach it; below the threshold the linear segment is taken anyway."""
+    mask = x <= _THRESH_LIN
+    high = np.maximum(x, np.float32(_THRESH_LIN))
+    np.power(high, np.float32(1 / 2.4), out=high)
+    high *= np.float32(1 + _A)
+    high -= np.float32(_A)
+    np.multiply(x, np.float32(12.92), out=high, where=mask)
+    return high
 
 
 def encode_only(linear_cf: np.ndarray) -> np.ndarray:
@@ -138,15 +165,23 @@ def apply_sensor(linear_cf: np.ndarray, draw: SensorDraw, rng: np.random.Generat
     x = _blur3(_blur3(linear_cf, rows_sigma, 1), cols_sigma, 2)
     gains = np.float32(draw.exposure) * np.asarray(draw.white_balance, np.float32)[:, None, None]
     eg = element_gain[None, None, :] if draw.scan_axis == "y" else element_gain[None, :, None]
-    x = x * (gains * eg)
+    x = np.multiply(x, gains * eg, out=x) if x is not linear_cf else x * (gains * eg)
     lf = np.float32(light_factor)
-    var = np.maximum(x, 0.0) * np.float32(1.0 / (draw.photons_at_white * lf)) + np.float32(draw.read_noise / lf) ** 2
+    var = np.maximum(x, 0.0)
+    var *= np.float32(1.0 / (draw.photons_at_white * lf))
+    var += np.float32(draw.read_noise / lf) ** 2
     u = rng.random(x.shape, dtype=np.float32)
     u += rng.random(x.shape, dtype=np.float32)
-    x += np.sqrt(var) * ((u - np.float32(1.0)) * np.float32(np.sqrt(6.0)))
-    enc = linear_to_srgb(np.clip(x, 0.0, 1.0, out=x))
+    u -= np.float32(1.0)
+    u *= np.float32(np.sqrt(6.0))
+    np.sqrt(var, out=var)
+    var *= u
+    x += var
+    enc = _encode_unit(np.clip(x, 0.0, 1.0, out=x))
     levels = np.float32(2 ** draw.bits - 1)
-    codes = np.round(np.moveaxis(enc, 0, -1) * levels)
+    codes = np.round(np.multiply(enc, levels, out=enc), out=enc)  # (3, H, W)
     if allow_jpeg and draw.jpeg_quality is not None and draw.bits == 8:
-        codes = jpeg_roundtrip(codes.astype(np.uint8), draw.jpeg_quality).astype(np.float32)
-    return np.ascontiguousarray(codes / levels, dtype=np.float32)
+        rgb = np.moveaxis(codes.astype(np.uint8), 0, -1)
+        return np.divide(jpeg_roundtrip(np.ascontiguousarray(rgb), draw.jpeg_quality), levels, dtype=np.float32)
+    out = np.empty(codes.shape[1:] + codes.shape[:1], np.float32)
+    return np.divide(np.moveaxis(codes, 0, -1), levels, out=out)  # scale and go channels-last in one pass

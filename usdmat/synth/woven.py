@@ -20,6 +20,11 @@ __all__ = ["corduroy", "plain", "satin", "satin_pattern", "twill", "twill_patter
 _K = 64  # per-thread random tables repeat every _K threads
 
 
+def _mod(a: np.ndarray, n: int) -> np.ndarray:
+    """``a % n`` (floor modulo, as Python) for integer arrays; a bit mask when ``n`` is a power of two."""
+    return a & (n - 1) if n & (n - 1) == 0 else a % n
+
+
 def twill_pattern(up: int, down: int, direction: int = 1) -> np.ndarray:
     """(n, n) bool repeat of an ``up``/``down`` twill; ``direction`` ±1 is the diagonal's sense (Z or S)."""
     n = up + down
@@ -45,10 +50,10 @@ def _stripe_sequence(rng: np.random.Generator, base: np.ndarray) -> np.ndarray:
 
 
 def _thread_colours(rng, base: np.ndarray, variation: float, yarn_dyed: bool) -> np.ndarray:
-    cols = _stripe_sequence(rng, base) if yarn_dyed else np.broadcast_to(base, (_K, 3)).astype(np.float32)
-    jitter = 1.0 + variation * rng.standard_normal((_K, 1)).astype(np.float32)
-    tint = 1.0 + 0.3 * variation * rng.standard_normal((_K, 3)).astype(np.float32)
-    return np.clip(cols * jitter * tint, 0.0, 1.0).astype(np.float32)
+    cols = _stripe_sequence(rng, base) if yarn_dyed else np.broadcast_to(base, (_K, 3)).astype(np.float32, copy=False)
+    jitter = 1.0 + variation * rng.standard_normal((_K, 1)).astype(np.float32, copy=False)
+    tint = 1.0 + 0.3 * variation * rng.standard_normal((_K, 3)).astype(np.float32, copy=False)
+    return np.clip(cols * jitter * tint, 0.0, 1.0).astype(np.float32, copy=False)
 
 
 def weave(
@@ -89,16 +94,15 @@ def weave(
     wander = band_noise(rng, shape, wl, beta=2.0, count=2) * np.float32(rng.uniform(0.03, 0.15))
     u = xr / np.float32(pitch[0]) + wander[0] + np.float32(rng.uniform(0, 64))
     v = yr / np.float32(pitch[1]) + wander[1] + np.float32(rng.uniform(0, 64))
-    i = np.floor(u).astype(np.int64)
-    j = np.floor(v).astype(np.int64)
-    fu = (u - i).astype(np.float32)
-    fv = (v - j).astype(np.float32)
+    fl_u, fl_v = np.floor(u), np.floor(v)
+    i, j = fl_u.astype(np.int64), fl_v.astype(np.int64)
+    fu, fv = u - fl_u, v - fl_v  # float32 and exact (a float minus its floor needs no rounding)
     nj, ni = pattern.shape
     p = pattern.astype(np.float32).ravel()
-    im, jm = i % ni, (j % nj) * ni
+    im, jm = _mod(i, ni), _mod(j, nj) * ni
     up = p.take(jm + im)
-    up_v = p.take(((j + np.where(fv >= 0.5, 1, -1)) % nj) * ni + im)  # next cell along the warp thread
-    up_u = p.take(jm + (i + np.where(fu >= 0.5, 1, -1)) % ni)  # next cell along the weft thread
+    up_v = p.take(_mod(j + np.where(fv >= 0.5, 1, -1), nj) * ni + im)  # next cell along the warp thread
+    up_u = p.take(jm + _mod(i + np.where(fu >= 0.5, 1, -1), ni))  # next cell along the weft thread
     wv = 0.5 * smoothstep(0.3, 1.0, np.abs(fv - 0.5) * 2)
     wu = 0.5 * smoothstep(0.3, 1.0, np.abs(fu - 0.5) * 2)
     s_warp = up + (up_v - up) * wv
@@ -116,7 +120,7 @@ def weave(
     slub = band_noise(rng, shape, (2 * pitch[0] / ctx.texel, 12 * pitch[0] / ctx.texel), anisotropy=4.0,
                       angle_rad=angle + np.pi / 2, count=2) * np.float32(variation)
     albedo = np.empty(shape + (3,), np.float32)
-    iw, jf = i % _K, j % _K
+    iw, jf = _mod(i, _K), _mod(j, _K)
     sw, sf = 1 + slub[0], 1 + slub[1]
     for c in range(3):  # per channel: 2-D gathers and selects are much faster than (H, W, 3) broadcasts
         warp_c = warp_colours[:, c].take(iw) * sw
@@ -131,8 +135,8 @@ def weave(
     holes = bool(holes_allowed and gap_px >= ctx.config.layers.hole_min_px)
     if holes:
         opacity = covered
-    layer = Layer(height.astype(np.float32), albedo.astype(np.float32), np.clip(rough, 0, 1).astype(np.float32),
-                  np.clip(spec, 0, 1).astype(np.float32), trans.astype(np.float32), opacity, float(thickness))
+    layer = Layer(height.astype(np.float32), albedo.astype(np.float32), np.clip(rough, 0, 1).astype(np.float32, copy=False),
+                  np.clip(spec, 0, 1).astype(np.float32, copy=False), trans.astype(np.float32), opacity, float(thickness))
     params = {"pattern": pattern.astype(int).tolist(), "pitch_mm": [pitch[0] * 1e3, pitch[1] * 1e3],
               "fill": list(fill), "thickness_mm": thickness * 1e3, "angle_deg": float(np.rad2deg(angle)),
               "roughness": roughness, "specular": specular, "transmittance": transmittance,
@@ -237,15 +241,16 @@ def corduroy(rng: np.random.Generator, ctx: Context, angle: float) -> tuple[Laye
     xr, _ = rotate(ctx.x, ctx.y, angle)
     wander = band_noise(rng, shape, (5 * wale / ctx.texel, 20 * wale / ctx.texel), beta=2.0) * np.float32(0.04)
     u = xr / np.float32(wale) + wander + np.float32(rng.uniform(0, 8))
-    i = np.floor(u).astype(np.int64)
-    fu = (u - i).astype(np.float32)
+    fl_u = np.floor(u)
+    i = fl_u.astype(np.int64)
+    fu = u - fl_u  # float32 and exact
     ridge = np.clip(1 - ((fu - 0.5) / np.float32((1 - valley) / 2)) ** 2, 0, 1) ** np.float32(0.35)
     tuft = max(0.04e-3 / ctx.texel, 1.0)
     pile = band_noise(rng, shape, (2 * tuft, 6 * tuft), anisotropy=2.5, angle_rad=angle + np.pi / 2)
     height = np.float32(thickness * 0.5) * (ridge * (1 + 0.08 * pile))
     variation = uniform(rng, ctx.config.layers.thread_colour_variation)
     base = textile_colour(rng)
-    per_wale = (1 + variation * rng.standard_normal(_K).astype(np.float32))[i % _K]
+    per_wale = (1 + variation * rng.standard_normal(_K).astype(np.float32, copy=False))[_mod(i, _K)]
     dark = np.float32(uniform(rng, (0.5, 0.85)))
     shade = (dark + (1 - dark) * smoothstep(0.0, 0.3, ridge)) * per_wale * (1 + 0.5 * variation * pile)
     albedo = base[None, None, :] * shade[..., None]

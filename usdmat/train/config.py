@@ -19,15 +19,15 @@ from pathlib import Path
 from usdmat.errors import ConfigError
 
 __all__ = [
-    "TrainSection",
+    "TASKS",
     "DataSection",
-    "ModelSection",
     "DelightLoss",
+    "ModelSection",
     "SvbsdfLoss",
     "TrainConfig",
-    "load_config",
+    "TrainSection",
     "config_from_dict",
-    "TASKS",
+    "load_config",
 ]
 
 TASKS = ("delight", "svbsdf")
@@ -117,7 +117,7 @@ class DelightLoss:
 
 @dataclass(frozen=True)
 class SvbsdfLoss:
-    """Weights of the M_BSDF loss (`usdmat.train.losses.svbsdf_loss`); `render_pairs` light/view pairs."""
+    """Weights of the M_BSDF loss (`usdmat.train.losses.svbsdf_loss`), `render_pairs` light/view pairs."""
 
     normal: float = 1.0
     roughness: float = 1.0
@@ -127,6 +127,7 @@ class SvbsdfLoss:
     render: float = 1.0
     adv: float = 0.05
     render_pairs: int = 16
+    render_stride: int = 2  # the render term on every 2nd pixel per axis (random phase): 1/4 of its cost
 
 
 @dataclass(frozen=True)
@@ -159,7 +160,7 @@ class TrainConfig:
             d["train"].pop(key, None)
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
-    def override(self, **sections: dict) -> "TrainConfig":
+    def override(self, **sections: dict) -> TrainConfig:
         """A copy with keys of some tables changed, e.g. ``cfg.override(train={"steps": 10})``; validated again."""
         raw = self.to_dict()
         for table, changes in sections.items():
@@ -258,6 +259,7 @@ def _revalidate(cfg: TrainConfig) -> TrainConfig:
                "[loss] clean > 0 needs [data] clean_fraction > 0 (clean samples to apply it to)")
     else:
         _check(cfg.loss.render_pairs >= 1, "[loss] render_pairs must be >= 1")
+        _check(cfg.loss.render_stride >= 1, "[loss] render_stride must be >= 1")
     return cfg
 
 

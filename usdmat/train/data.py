@@ -1,8 +1,11 @@
 """Training data: an in-memory bank rendered or read once, and the augmenting crop sampler.
 
 Rendering a synthetic scan costs far more than a training step on two CPU cores, so samples are rendered once at the
-start (in a process pool), packed as 16-bit arrays and cached to ``<out>/bank.npz``; a resumed run or an ablation
-row pointing at the same cache never renders again. The sampler then draws random crops with the paper's
+start (in a process pool), packed as 16-bit arrays and cached to ``<out>/bank.npz`` (or `[data] cache`); a resumed
+run, an ablation row or the other task pointing at the same cache never renders again: synthetic banks always keep
+their ground-truth maps (31 bytes a pixel: 1600 samples at 256² are 3.3 GB), so one bank serves both tasks.
+The pool uses the spawn start method: a script that calls `usdmat.train` must guard its entry point with
+``if __name__ == "__main__":`` (the `usdmat` command does). The sampler then draws random crops with the paper's
 augmentation (section 4.1): random rescale over the training PPI range, horizontal and vertical flips.
 
 Three sources feed the same bank:
@@ -41,8 +44,17 @@ import numpy as np
 
 from usdmat.errors import ConfigError, InputError
 
-__all__ = ["Bank", "build_bank", "load_or_build_bank", "BankSampler", "pack_sample", "read_real_folder",
-           "IMAGE_KEYS", "MAP_KEYS", "channel_stats"]
+__all__ = [
+    "IMAGE_KEYS",
+    "MAP_KEYS",
+    "Bank",
+    "BankSampler",
+    "build_bank",
+    "channel_stats",
+    "load_or_build_bank",
+    "pack_sample",
+    "read_real_folder",
+]
 
 IMAGE_KEYS = ("directional", "diffuse")
 MAP_KEYS = ("albedo", "normal", "rst", "opacity")
@@ -112,7 +124,7 @@ class Bank:
         os.replace(tmp, path)
 
     @classmethod
-    def load(cls, path: Path) -> "Bank":
+    def load(cls, path: Path) -> Bank:
         with np.load(path) as f:
             arrays = {k: f[k] for k in f.files if k != "_key"}
             key = str(f["_key"])
@@ -151,7 +163,7 @@ def _stack(samples: list[dict]) -> dict:
 
 def _render_bank(count: int, seed_offset: int, data, with_maps: bool, pool_split: str, clean_fraction: float,
                  progress=None) -> dict:
-    n_clean = int(round(count * clean_fraction))
+    n_clean = round(count * clean_fraction)
     # Clean samples are interleaved (every k-th seed) rather than appended, so a shorter bank keeps the same mix.
     clean_every = count / n_clean if n_clean else math.inf
     jobs = [(seed_offset + i, data.bank_size, tuple(data.families), pool_split,
@@ -218,8 +230,11 @@ def read_real_folder(root: Path, size: int, with_maps: bool) -> list[dict]:
             raise InputError(f"{cap}: {w}x{h} is smaller than the bank size {size}")
         layers = {"directional": i_l, "diffuse": i_d}
         if with_maps:
-            grey = lambda k, default: (read_image(paths[k], channels="grey").pixels[..., 0]  # noqa: E731
-                                       if paths[k] else np.full((h, w), default, np.float32))
+            def grey(k: str, default: float, paths=paths, shape=(h, w)) -> np.ndarray:
+                if paths[k] is None:
+                    return np.full(shape, default, np.float32)
+                return read_image(paths[k], channels="grey").pixels[..., 0]
+
             albedo = (srgb_to_linear(read_image(paths["albedo"]).pixels) if paths["albedo"]
                       else srgb_to_linear(i_d))
             normal = normalize(read_image(paths["normal"]).pixels * 2.0 - 1.0)

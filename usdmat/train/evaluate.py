@@ -25,7 +25,7 @@ import numpy as np
 
 from usdmat.errors import InputError, ModelError
 
-__all__ = ["evaluate", "format_tables", "to_json", "delight_array", "DELIGHT_ROWS", "SVBSDF_ROWS"]
+__all__ = ["DELIGHT_ROWS", "SVBSDF_ROWS", "delight_array", "evaluate", "format_tables", "to_json"]
 
 DELIGHT_ROWS = ("no delighting", "delight")
 SVBSDF_ROWS = ("diffuse input", "no delighting", "opaque", "opaque + no delighting", "delight + svbsdf")
@@ -129,7 +129,7 @@ def evaluate(dataset, models_dir=None, *, limit: int | None = None, progress=Non
             gt = s.material
             est_diffuse = estimate_svbsdf(DelitScan.from_scan(diffuse), model=sm)
             est_plain = estimate_svbsdf(no_delight, model=sm)
-            opaque = dict(transmittance=np.zeros(gt.shape, np.float32), opacity=np.ones(gt.shape, bool))
+            opaque = {"transmittance": np.zeros(gt.shape, np.float32), "opacity": np.ones(gt.shape, bool)}
             s_rows["diffuse input"].append(svbsdf_table(gt, est_diffuse))
             s_rows["no delighting"].append(svbsdf_table(gt, est_plain))
             s_rows["opaque + no delighting"].append(svbsdf_table(gt, est_plain.replace(**opaque)))
@@ -175,7 +175,7 @@ def _fmt(v, digits: int = 3) -> str:
 
 def _grid(title: str, header: list[str], rows: list[list[str]]) -> str:
     widths = [max(len(r[c]) for r in [header] + rows) for c in range(len(header))]
-    line = lambda r: "  ".join(s.ljust(w) if i == 0 else s.rjust(w) for i, (s, w) in enumerate(zip(r, widths)))  # noqa: E731
+    line = lambda r: "  ".join(s.ljust(w) if i == 0 else s.rjust(w) for i, (s, w) in enumerate(zip(r, widths)))
     sep = "-" * len(line(header))
     return "\n".join([title, sep, line(header), sep] + [line(r) for r in rows] + [sep])
 

@@ -21,7 +21,7 @@ from torch import nn
 from usdmat.errors import ModelError
 from usdmat.train.networks import SVBSDF_OUTPUTS, receptive_field
 
-__all__ = ["export_onnx", "parity_check", "model_metadata", "OUTPUTS", "CONTRACT_KEYS"]
+__all__ = ["CONTRACT_KEYS", "OUTPUTS", "export_onnx", "model_metadata", "parity_check"]
 
 OUTPUTS = {"delight": ("residual",), "svbsdf": SVBSDF_OUTPUTS}
 CONTRACT_KEYS = ("usdmat.model", "usdmat.version", "usdmat.input_encoding", "usdmat.input_mean", "usdmat.input_std",

@@ -31,10 +31,15 @@ from usdmat.train import shading
 from usdmat.train.config import TrainConfig
 from usdmat.train.data import Bank, BankSampler, channel_stats, load_or_build_bank
 from usdmat.train.export import export_onnx, measured_receptive_field, model_metadata, parity_check
-from usdmat.train.networks import (PatchDiscriminator, ResidualUNet, SvbsdfNet, conv_flops_per_pixel,
-                                   count_parameters)
+from usdmat.train.networks import (
+    PatchDiscriminator,
+    ResidualUNet,
+    SvbsdfNet,
+    conv_flops_per_pixel,
+    count_parameters,
+)
 
-__all__ = ["Trainer", "DelightTrainer", "SvbsdfTrainer", "make_trainer", "train"]
+__all__ = ["DelightTrainer", "SvbsdfTrainer", "Trainer", "make_trainer", "train"]
 
 CHECKPOINT = "checkpoint.pt"
 
@@ -250,8 +255,14 @@ class Trainer:
         reason = "steps"
         bar = None
         if show:
-            from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
-                                       TimeRemainingColumn)
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
 
             bar = Progress(TextColumn(f"{self.task}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                            TimeRemainingColumn(), TextColumn("{task.fields[losses]}"))
@@ -348,8 +359,8 @@ class DelightTrainer(Trainer):
 
     def build(self) -> None:
         m, t, w = self.cfg.model, self.cfg.train, self.cfg.loss
-        kw = dict(base=m.base_width, depth=m.depth, max_width=m.max_width, norm=m.norm, attention=m.attention,
-                  residual=m.residual, identity_init=m.identity_init)
+        kw = {"base": m.base_width, "depth": m.depth, "max_width": m.max_width, "norm": m.norm,
+              "attention": m.attention, "residual": m.residual, "identity_init": m.identity_init}
         id_d = self._identity("directional", "diffuse") if m.identity_init else ((0.0,) * 3, (0.0,) * 3)
         id_r = self._identity("diffuse", "directional") if m.identity_init else ((0.0,) * 3, (0.0,) * 3)
         self.models["M_D"] = ResidualUNet(**kw, identity_scale=id_d[0], identity_shift=id_d[1]).to(self.device)
@@ -448,9 +459,13 @@ class SvbsdfTrainer(Trainer):
             if d.input == "delight":
                 from usdmat.train.evaluate import delight_array
 
-                lit = bank.arrays["directional"].astype(np.float32) / 65535.0
-                delit = delight_array(lit, d.delight_model)
-                bank.arrays["input"] = np.round(np.clip(delit, 0, 1) * 65535).astype(np.uint16)
+                lit = bank.arrays["directional"]
+                delit = np.empty_like(lit)
+                for i in range(0, len(lit), 64):  # in chunks: a float copy of the whole bank is gigabytes
+                    out = delight_array(lit[i:i + 64].astype(np.float32) / 65535.0, d.delight_model)
+                    delit[i:i + 64] = np.round(np.clip(out, 0, 1) * 65535).astype(np.uint16)
+                bank.arrays["input"] = delit
+                self.log(f"data: delit {len(lit)} samples with {d.delight_model}")
             else:
                 bank.arrays["input"] = bank.arrays["diffuse"]
             bank.stats["input"] = channel_stats(bank.arrays["input"])
@@ -495,8 +510,9 @@ class SvbsdfTrainer(Trainer):
             fake = self._disc_input(image, shading.normal_from_xy(pred["normal_xy"]), pred["roughness"],
                                     pred["specular"], pred["transmittance"], torch.sigmoid(pred["opacity_logit"]))
             adv_term = L.lsgan_g_loss(self.models["D"](fake))
+        stride = self.cfg.loss.render_stride if self.models["M_BSDF"].training else 1
         total, log = L.svbsdf_loss(pred, self._targets(batch), shading.srgb_to_linear(image), self.weights,
-                                   *self.pairs, adv_term)
+                                   *self.pairs, adv_term, render_stride=stride)
         return total, log, pred
 
     def train_step(self, batch: dict) -> dict[str, float]:

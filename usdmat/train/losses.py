@@ -18,22 +18,22 @@ from torch.nn import functional as F
 from usdmat.train import shading
 
 __all__ = [
-    "l1_loss",
-    "ssim",
-    "ms_ssim",
-    "gradient_loss",
-    "perceptual_loss",
-    "focal_frequency_loss",
-    "lsgan_d_loss",
-    "lsgan_g_loss",
     "ImageWeights",
-    "image_loss",
-    "delight_objective",
+    "SvbsdfWeights",
     "angular_loss",
     "bce_dice_loss",
+    "delight_objective",
     "dice_loss",
+    "focal_frequency_loss",
+    "gradient_loss",
+    "image_loss",
+    "l1_loss",
+    "lsgan_d_loss",
+    "lsgan_g_loss",
+    "ms_ssim",
+    "perceptual_loss",
     "render_loss",
-    "SvbsdfWeights",
+    "ssim",
     "svbsdf_loss",
 ]
 
@@ -93,8 +93,8 @@ def ms_ssim(pred: torch.Tensor, target: torch.Tensor, scales: int = 3, data_rang
 
 def gradient_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """L1 between horizontal and vertical finite differences (edges, fine texture)."""
-    dx = lambda t: t[..., :, 1:] - t[..., :, :-1]  # noqa: E731
-    dy = lambda t: t[..., 1:, :] - t[..., :-1, :]  # noqa: E731
+    dx = lambda t: t[..., :, 1:] - t[..., :, :-1]
+    dy = lambda t: t[..., 1:, :] - t[..., :-1, :]
     return 0.5 * (l1_loss(dx(pred), dx(target)) + l1_loss(dy(pred), dy(target)))
 
 
@@ -229,8 +229,8 @@ def bce_dice_loss(logit: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return F.binary_cross_entropy_with_logits(logit, target) + dice_loss(logit, target)
 
 
-def render_loss(pred: dict[str, torch.Tensor], gt: dict[str, torch.Tensor], l: torch.Tensor, v: torch.Tensor
-                ) -> torch.Tensor:
+def render_loss(pred: dict[str, torch.Tensor], gt: dict[str, torch.Tensor], l: torch.Tensor, v: torch.Tensor,
+                stride: int = 1) -> torch.Tensor:
     """Render-aware term: the eq. (1) BRDF of prediction and ground truth under K light/view pairs, plus T·A·O.
 
     Reflection is compared as mean |log(1 + cosθ_l f̂) − log(1 + cosθ_l f)|, the log taming specular peaks (the
@@ -242,7 +242,14 @@ def render_loss(pred: dict[str, torch.Tensor], gt: dict[str, torch.Tensor], l: t
     pred, gt : dicts with "albedo" (N, 3, H, W) linear, "normal" (N, 3, H, W) unit, "roughness", "specular",
         "transmittance", "opacity" (N, 1, H, W) in [0, 1] (predicted opacity soft: sigmoid of the logit)
     l, v : (K, 3) light and view directions
+    stride : evaluate on every `stride`-th pixel in each axis, from a random phase (torch's RNG). The term is
+        per-pixel, so this is an unbiased estimate at 1/stride² of the cost: rendering K pairs over a 256² batch
+        is otherwise the most expensive part of an M_BSDF step on a CPU.
     """
+    if stride > 1:
+        oy, ox = (int(o) for o in torch.randint(stride, (2,)))
+        pred = {k: t[..., oy::stride, ox::stride] for k, t in pred.items()}
+        gt = {k: t[..., oy::stride, ox::stride] for k, t in gt.items()}
     cos_l = l[:, 2].clamp_min(0.0).view(1, -1, 1, 1, 1)
 
     def shade(m: dict[str, torch.Tensor]) -> torch.Tensor:
@@ -269,8 +276,8 @@ class SvbsdfWeights:
 
 
 def svbsdf_loss(pred: dict[str, torch.Tensor], target: dict[str, torch.Tensor], albedo: torch.Tensor,
-                w: SvbsdfWeights, l: torch.Tensor, v: torch.Tensor, adv: torch.Tensor | None = None
-                ) -> tuple[torch.Tensor, dict[str, float]]:
+                w: SvbsdfWeights, l: torch.Tensor, v: torch.Tensor, adv: torch.Tensor | None = None,
+                render_stride: int = 1) -> tuple[torch.Tensor, dict[str, float]]:
     """M_BSDF loss: per-map L1 (R, S, T, and the normal's xy), angular error, BCE + Dice on opacity, render, adv.
 
     Parameters
@@ -280,6 +287,7 @@ def svbsdf_loss(pred: dict[str, torch.Tensor], target: dict[str, torch.Tensor], 
         "opacity" (N, 1, H, W) float {0, 1}, "albedo" (N, 3, H, W) linear ground truth
     albedo : (N, 3, H, W) linear albedo the pipeline will use with the predicted maps (the linearised input:
         the paper takes I_d ≈ A), so the render term judges what the asset will actually look like
+    render_stride : pixel subsampling of the render term (see `render_loss`)
     """
     mask = target["opacity"]
     normal = shading.normal_from_xy(pred["normal_xy"])
@@ -296,7 +304,7 @@ def svbsdf_loss(pred: dict[str, torch.Tensor], target: dict[str, torch.Tensor], 
         p = {"albedo": albedo, "normal": normal, "roughness": pred["roughness"], "specular": pred["specular"],
              "transmittance": pred["transmittance"], "opacity": torch.sigmoid(pred["opacity_logit"])}
         g = {k: target[k] for k in ("albedo", "normal", "roughness", "specular", "transmittance", "opacity")}
-        parts["render"] = render_loss(p, g, l, v)
+        parts["render"] = render_loss(p, g, l, v, stride=render_stride)
     if w.adv > 0 and adv is not None:
         parts["adv"] = adv
     total = sum(getattr(w, k) * v for k, v in parts.items())

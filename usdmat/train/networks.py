@@ -24,17 +24,17 @@ from torch import nn
 from torch.nn import functional as F
 
 __all__ = [
-    "UNetEncoder",
-    "UNetDecoder",
-    "ResidualUNet",
-    "SvbsdfNet",
-    "PatchDiscriminator",
+    "SVBSDF_OUTPUTS",
     "AttentionGate",
     "LocalCBAM",
-    "SVBSDF_OUTPUTS",
-    "orthogonal_init",
-    "count_parameters",
+    "PatchDiscriminator",
+    "ResidualUNet",
+    "SvbsdfNet",
+    "UNetDecoder",
+    "UNetEncoder",
     "conv_flops_per_pixel",
+    "count_parameters",
+    "orthogonal_init",
     "receptive_field",
 ]
 
@@ -135,7 +135,7 @@ class UNetDecoder(nn.Module):
 
     def __init__(self, widths: list[int], c_out: int, norm: str, gates: bool, scale: float = 1.0) -> None:
         super().__init__()
-        dec = [max(int(round(w * scale)), 4) for w in widths]
+        dec = [max(round(w * scale), 4) for w in widths]
         self.up = nn.ModuleList()
         self.gates = nn.ModuleList()
         self.blocks = nn.ModuleList()
@@ -315,8 +315,9 @@ def conv_flops_per_pixel(module: nn.Module, size: int = 64) -> float:
     try:
         was_training = module.training
         module.eval()
+        first = next(m for m in module.modules() if isinstance(m, nn.Conv2d))
         with torch.no_grad():
-            module(torch.zeros(1, 3, size, size))
+            module(torch.zeros(1, first.in_channels, size, size))
         module.train(was_training)
     finally:
         for h in handles:

@@ -15,14 +15,14 @@ import torch
 from usdmat.material import F0_DIELECTRIC
 
 __all__ = [
-    "square_to_disc",
-    "disc_to_square",
-    "normal_from_xy",
-    "xy_from_normal",
     "brdf",
-    "transmitted_albedo",
-    "srgb_to_linear",
+    "disc_to_square",
     "light_view_pairs",
+    "normal_from_xy",
+    "square_to_disc",
+    "srgb_to_linear",
+    "transmitted_albedo",
+    "xy_from_normal",
 ]
 
 _EPS = 1e-7
