@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from usdmat import library, library_index
+from usdmat import library, library_index, library_jobs
 from usdmat.errors import ConfigError, InputError, ModelError
 
 REPO = Path(__file__).resolve().parent.parent
@@ -148,6 +148,14 @@ def test_job_key_changes_with_content_options_and_models_only():
     assert library.job_key("c" * 64, {"ppi": 600, "profile": "arkit"}, models) != key
     assert library.job_key("c" * 64, {"ppi": 300, "profile": "arkit"}, {**models, "svbsdf": "sha256:cc"}) != key
 
+
+def test_tile_size_is_not_part_of_the_job_key():
+    # tiled inference equals untiled inference (usdmat.inference.tiling), so a new tile size reconverts nothing
+    models = {"delight": "sha256:aa", "svbsdf": "sha256:bb"}
+    key = library.job_key("c" * 64, {"ppi": 300, "profile": "arkit"}, models)
+    assert library.job_key("c" * 64, {"ppi": 300, "profile": "arkit", "tile": 512}, models) == key
+    assert library_jobs.full_options({"tile": 512}) == library_jobs.full_options({})
+    assert "tile" not in library_jobs.full_options({}) and "coarse" in library_jobs.full_options({})
 
 def test_plan_skips_only_assets_stamped_with_the_same_key(tmp_path):
     lib = tmp_path / "lib"

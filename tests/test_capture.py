@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import errno
 import json
 import shutil
@@ -16,7 +15,8 @@ import usb.backend
 import usb.core
 
 from usdmat.capture import discovery, sane
-from usdmat.errors import InputError, ScannerError, UsdmatError
+from usdmat.cli import main
+from usdmat.errors import InputError, ScannerError
 
 ROOT = Path(__file__).resolve().parents[1]
 needs_scanimage = pytest.mark.skipif(shutil.which("scanimage") is None,
@@ -179,32 +179,19 @@ def test_profile_for_sane_device(monkeypatch):
     assert discovery.profile_for_sane_device("test") is None
 
 
-def _run_command(module, argv) -> int:
-    """Parse and run one sub-command as `usdmat.cli.main` does (UsdmatError -> its exit code)."""
-    parser = argparse.ArgumentParser()
-    module.add_arguments(parser)
-    try:
-        return module.run(parser.parse_args(argv))
-    except UsdmatError as exc:
-        print(f"error: {exc}")
-        return exc.exit_code
-
-
 def test_scanners_command(monkeypatch, capsys):
-    from usdmat.commands import scanners
-
     monkeypatch.setattr(discovery, "get_backend", lambda: FakeBackend([epson_v850(), epson_unknown_model()]))
-    assert _run_command(scanners, ["--json"]) == 0
+    assert main(["scanners", "--json"]) == 0
     listed = json.loads(capsys.readouterr().out)
     assert [s["name"] for s in listed] == [discovery.lookup(0x04B8, 0x0151)[0].name, "unknown scanner"]
     assert listed[0]["profile"]["illumination"] == "dual_lamp"
     monkeypatch.setenv("COLUMNS", "200")  # rich wraps to 80 columns when stdout is not a terminal
-    assert _run_command(scanners, []) == 0
+    assert main(["scanners"]) == 0
     table = capsys.readouterr().out
     assert "04b8:9999" in table and "unknown scanner" in table and "dual_lamp" in table
     monkeypatch.setattr(discovery, "get_backend", lambda: FakeBackend([mouse()]))
-    assert _run_command(scanners, []) == 5
-    assert "no scanner found" in capsys.readouterr().out
+    assert main(["scanners"]) == 5
+    assert "no scanner found" in capsys.readouterr().err
 
 
 # --- acquisition --------------------------------------------------------------------------------------------------
@@ -314,17 +301,15 @@ def test_tag_resolution_keeps_16_bit_samples(tmp_path):
 
 @needs_scanimage
 def test_scan_command_without_convert(tmp_path, capsys):
-    from usdmat.commands import scan
-
     target = tmp_path / "new" / "folder"
     argv = ["-o", str(target), "--device", "test", "--ppi", "75", "--name", "swatch", "--json"]
     argv += [f"--sane-option={o}" for o in TEST_PATTERN]
-    assert _run_command(scan, argv) == 0
+    assert main(["scan", *argv]) == 0
     printed = json.loads(capsys.readouterr().out)
     assert printed["report"] is None and printed["scan"]["ppi"] == 75.0 and printed["scan"]["bit_depth"] == 16
     assert sorted(p.name for p in target.iterdir()) == ["swatch.json", "swatch.tiff"]
     # a failing scan removes the folders it made for itself
-    assert _run_command(scan, ["-o", str(tmp_path / "other" / "dir"), "--device", "no-such-scanner"]) == 5
+    assert main(["scan", "-o", str(tmp_path / "other" / "dir"), "--device", "no-such-scanner"]) == 5
     assert not (tmp_path / "other").exists()
 
 
@@ -336,8 +321,6 @@ def test_scan_convert_records_the_device(tmp_path, monkeypatch, capsys):
     Perfection V850 Pro's profile here, to check that the profile reaches the provenance and `--illumination auto`."""
     import onnx_fixtures
 
-    from usdmat.commands import check, scan
-
     models = tmp_path / "models"
     models.mkdir()
     onnx_fixtures.delight_model(models)
@@ -346,22 +329,20 @@ def test_scan_convert_records_the_device(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(discovery, "profile_for_sane_device", lambda name, backend=None: v850)
     argv = ["-o", str(tmp_path / "out"), "--device", "test", "--ppi", "100", "--name", "swatch", "--convert",
             "--models", str(models), "--json"] + [f"--sane-option={o}" for o in TEST_PATTERN]
-    assert _run_command(scan, argv) == 0
+    assert main(["scan", *argv]) == 0
     report = json.loads(capsys.readouterr().out)["report"]
     device = report["extra"]["scan"]["device"]
     assert (device["sane_device"], device["model"], device["usb_id"]) == ("test", "Perfection V850 Pro", "04b8:0151")
     assert report["extra"]["illumination"]["illumination"] == "diffuse"  # dual lamp: no delighting
     assert report["extra"]["illumination"]["source"] == "device profile"
     assert "Perfection V850 Pro" in (tmp_path / "out" / "swatch" / "swatch.usda").read_text(encoding="utf-8")
-    assert _run_command(check, [str(tmp_path / "out" / "swatch" / "swatch.usdz")]) == 0
+    assert main(["check", str(tmp_path / "out" / "swatch" / "swatch.usdz")]) == 0
 
 
 @needs_scanimage
 @pytest.mark.skipif(not (ROOT / "usdmat" / "models" / "delight.onnx").is_file(),
                     reason="needs the shipped models (usdmat/models/delight.onnx, svbsdf.onnx), not trained yet")
 def test_scan_convert_gives_a_valid_asset(tmp_path):
-    from usdmat.cli import main
-
     argv = ["scan", "-o", str(tmp_path), "--device", "test", "--ppi", "100", "--name", "testscan", "--convert",
             "--quiet"] + [f"--sane-option={o}" for o in TEST_PATTERN]
     assert main(argv) == 0

@@ -167,13 +167,6 @@ def clean_mtlx(tmp_path_factory):
     return _asset(tmp_path_factory.mktemp("clean_mtlx"), mtlx=True)
 
 
-@pytest.fixture
-def no_subcommands_but_check(monkeypatch):
-    # usdmat.cli imports every registered command to build --help; this file tests `check` alone, so it must not
-    # fail because a sibling command module is missing or broken.
-    monkeypatch.setattr(cli, "COMMANDS", {"check": cli.COMMANDS["check"]})
-
-
 # ---------------------------------------------------------------------------------------------------- clean
 
 
@@ -403,7 +396,7 @@ def test_finding_rejects_unknown_severity():
 # --------------------------------------------------------------------------------------------------- the CLI
 
 
-def test_cli_exit_codes(clean, tmp_path, capsys, no_subcommands_but_check):
+def test_cli_exit_codes(clean, tmp_path, capsys):
     assert cli.main(["check", str(clean["usdz"])]) == 0
     assert "passed" in capsys.readouterr().out
     bad = _rezip(clean["usdz"], tmp_path / "bad.usdz", reverse=True)
@@ -416,14 +409,14 @@ def test_cli_exit_codes(clean, tmp_path, capsys, no_subcommands_but_check):
     assert "error" in capsys.readouterr().err
 
 
-def test_cli_strict_fails_on_warnings(clean, capsys, no_subcommands_but_check):
+def test_cli_strict_fails_on_warnings(clean, capsys):
     # An ARKit check of a loose layer warns that the package rules could not run: a warning, not an error.
     assert cli.main(["check", str(clean["usda"]), "--profile", "arkit"]) == 0
     assert "arkit:Package" in capsys.readouterr().out
     assert cli.main(["check", str(clean["usda"]), "--profile", "arkit", "--strict"]) == 1
 
 
-def test_cli_json(clean, tmp_path, capsys, no_subcommands_but_check):
+def test_cli_json(clean, tmp_path, capsys):
     usdz = _rezip(clean["usdz"], tmp_path / "bad.usdz", compression=zipfile.ZIP_DEFLATED)
     assert cli.main(["check", str(usdz), "--json"]) == 1
     payload = json.loads(capsys.readouterr().out)

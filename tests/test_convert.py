@@ -9,6 +9,7 @@ import pytest
 from onnx_fixtures import broken_model, delight_model, svbsdf_model
 
 from usdmat.capture.scan import Scan
+from usdmat.cli import main
 from usdmat.errors import InputError, ModelError
 from usdmat.pipeline import convert, decide_illumination, default_name
 
@@ -189,40 +190,31 @@ def test_bad_inputs_are_usdmat_errors(models, tmp_path):
 # --------------------------------------------------------------------------- CLI
 
 
-@pytest.fixture
-def cli_main(monkeypatch):
-    """`usdmat.cli.main` with only this command registered, so the test does not depend on sibling commands."""
-    from usdmat import cli
-
-    monkeypatch.setattr(cli, "COMMANDS", {"convert": "usdmat.commands.convert"})
-    return cli.main
-
-
-def test_cli_convert_json(models, scan_file, tmp_path, capsys, cli_main):
-    code = cli_main(["convert", str(scan_file), "-o", str(tmp_path), "--models", str(models), "--threads", "1",
-                         "--name", "denim", "--json", "--quiet"])
+def test_cli_convert_json(models, scan_file, tmp_path, capsys):
+    code = main(["convert", str(scan_file), "-o", str(tmp_path), "--models", str(models), "--threads", "1",
+                 "--name", "denim", "--json", "--quiet"])
     captured = capsys.readouterr()
     assert code == 0, captured.err
     data = json.loads(captured.out)
     assert data["name"] == "denim" and data["ok"] and (tmp_path / "denim" / "denim.usdz").is_file()
 
 
-def test_cli_convert_summary(models, scan_file, tmp_path, capsys, cli_main):
-    code = cli_main(["convert", str(scan_file), "-o", str(tmp_path), "--models", str(models), "--threads", "1"])
+def test_cli_convert_summary(models, scan_file, tmp_path, capsys):
+    code = main(["convert", str(scan_file), "-o", str(tmp_path), "--models", str(models), "--threads", "1"])
     out = capsys.readouterr().out
     assert code == 0
     assert "illumination" in out and "valid" in out and "denim_scan" in out
 
 
-def test_cli_failures_exit_non_zero_with_a_message(tmp_path, scan_file, capsys, cli_main):
+def test_cli_failures_exit_non_zero_with_a_message(tmp_path, scan_file, capsys):
     broken_model(tmp_path / "m", "delight", "corrupt")
     svbsdf_model(tmp_path / "m")
-    code = cli_main(["convert", str(scan_file), "-o", str(tmp_path / "out"), "--models", str(tmp_path / "m"),
-                     "--quiet"])
+    code = main(["convert", str(scan_file), "-o", str(tmp_path / "out"), "--models", str(tmp_path / "m"),
+                 "--quiet"])
     err = capsys.readouterr().err
     assert code == ModelError.exit_code and "cannot load" in err and "Traceback" not in err
-    code = cli_main(["convert", str(tmp_path / "nope.tif"), "-o", str(tmp_path / "out"), "--models",
-                     str(tmp_path / "m"), "--quiet"])
+    code = main(["convert", str(tmp_path / "nope.tif"), "-o", str(tmp_path / "out"), "--models",
+                 str(tmp_path / "m"), "--quiet"])
     assert code == InputError.exit_code
     assert not (tmp_path / "out").exists()
 

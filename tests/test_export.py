@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from conftest import assert_close
 
+from usdmat import cli
 from usdmat.color import linear_to_srgb
 from usdmat.errors import ConfigError, ExportError, InputError
 from usdmat.material import Svbsdf, normal_from_xy
@@ -237,7 +238,10 @@ def test_capture_provenance(stage, svbsdf):
     from usdmat import __version__
 
     material = stage.GetPrimAtPath(f"/{NAME}/Looks/{NAME}")
-    assert "UsdmatCaptureAPI" in material.GetAppliedSchemas()
+    # The authored list-op, not GetAppliedSchemas(): USD builds its schema registry once per process, so when an
+    # earlier test opened a stage before usdmat registered its plugin, the composed query would miss it.
+    api_schemas = material.GetMetadata("apiSchemas")
+    assert "UsdmatCaptureAPI" in list(api_schemas.prependedItems) + list(api_schemas.explicitItems)
     get = lambda name: material.GetAttribute(f"usdmat:capture:{name}").Get()
     assert get("ppi") == pytest.approx(300.0)
     assert get("texelSize") == pytest.approx(svbsdf.texel_size)
@@ -532,17 +536,9 @@ def test_exporter_plugin_from_entry_points(tmp_path, svbsdf, monkeypatch):
 # --------------------------------------------------------------------------- CLI and imports
 
 
-def _cli(argv, monkeypatch):
-    from usdmat import cli
-
-    # Only this command: the others belong to other modules and are tested there.
-    monkeypatch.setattr(cli, "COMMANDS", {"export": "usdmat.commands.export"})
-    return cli.main(argv)
-
-
-def test_cli_exports_the_bundled_example(tmp_path, monkeypatch, capsys):
-    rc = _cli(["export", str(ROOT / "examples" / "maps"), "-o", str(tmp_path), "--json", "--geometry", "cloth",
-               "--max-texture", "128"], monkeypatch)
+def test_cli_exports_the_bundled_example(tmp_path, capsys):
+    rc = cli.main(["export", str(ROOT / "examples" / "maps"), "-o", str(tmp_path), "--json", "--geometry", "cloth",
+                   "--max-texture", "128"])
     assert rc == 0
     captured = capsys.readouterr()
     data = json.loads(captured.out)
@@ -554,8 +550,8 @@ def test_cli_exports_the_bundled_example(tmp_path, monkeypatch, capsys):
     assert data["extra"]["material"]["width"] == 128
 
 
-def test_cli_reports_bad_input_with_exit_code_2(tmp_path, monkeypatch, capsys):
-    rc = _cli(["export", str(tmp_path / "missing"), "-o", str(tmp_path / "out")], monkeypatch)
+def test_cli_reports_bad_input_with_exit_code_2(tmp_path, capsys):
+    rc = cli.main(["export", str(tmp_path / "missing"), "-o", str(tmp_path / "out")])
     assert rc == 2
     assert "does not exist" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()

@@ -125,7 +125,7 @@ def _entry(result, library_dir: Path) -> dict:
 
 def _kept_from_before(library_dir: Path, names: set) -> list[dict]:
     # assets of earlier batches that this one did not touch stay in the index while their folder is intact
-    from usdmat.library import read_stamp
+    from usdmat.library_jobs import read_stamp
 
     previous = load_index(library_dir) or {}
     kept = []

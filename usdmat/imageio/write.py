@@ -116,7 +116,7 @@ def _png_band(band, what: str, bits: int) -> np.ndarray:
 def _write_png_rows(path, shape: tuple, bits: int, ppi, rows) -> None:
     """Open an atomic PNG of `shape` and write the quantised bands `rows(y0, y1)` returns, top to bottom."""
     oiio = _oiio()
-    h, w, c = shape
+    h = shape[0]
     spec = _spec(oiio, shape, oiio.UINT8 if bits == 8 else oiio.UINT16, ppi, None)
     spec.attribute("png:compressionLevel", PNG_COMPRESSION_LEVEL)
     spec.attribute("png:filter", PNG_FILTER)

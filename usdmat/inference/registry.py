@@ -107,11 +107,21 @@ class Model:
         self.info = info
         self.session = session
         self._output_names = list(info.outputs)
+        self._arena = None
 
     @property
     def output_channels(self) -> dict[str, int]:
         """Output name -> channel count, in the contract's order."""
         return {name: OUTPUT_CHANNELS[self.info.kind][name] for name in self._output_names}
+
+    def _has_cpu_arena(self) -> bool:
+        # onnxruntime refuses the shrink option (InvalidArgument) for a session without a CPU arena
+        if self._arena is None:
+            try:
+                self._arena = bool(self.session.get_session_options().enable_cpu_mem_arena)
+            except AttributeError:  # not an onnxruntime session (a stand-in): nothing to release
+                self._arena = False
+        return self._arena
 
     def run(self, batch: np.ndarray, *, release_memory: bool = False) -> dict[str, np.ndarray]:
         """Run the network on one batch; see the class docstring for shapes.
@@ -121,7 +131,7 @@ class Model:
         """
         batch = np.ascontiguousarray(batch, dtype=np.float32)
         options = None
-        if release_memory:
+        if release_memory and self._has_cpu_arena():
             import onnxruntime as ort
 
             options = ort.RunOptions()

@@ -63,8 +63,12 @@ def knit(rng: np.random.Generator, ctx: Context, angle: float) -> tuple[Layer, d
     palette = np.stack([base] + [textile_colour(rng) for _ in range(3)])
     course_colour = palette[rng.integers(0, 4, 64)] if striped else np.broadcast_to(base, (64, 3))
     stitch_var = 1 + variation * rng.standard_normal((64, 64)).astype(np.float32, copy=False)
-    albedo = course_colour[row % 64] * stitch_var[row % 64, i % 64][..., None]
-    albedo = np.where(covered[..., None], albedo, 0.6 * base)
+    r64 = row & 63  # row % 64
+    sv = stitch_var[r64, i & 63]
+    gap_colour = 0.6 * base
+    # per channel (planes, then stacked): an (H, W, 3) * (H, W, 1) broadcast runs a 3-long inner loop per pixel
+    albedo = np.stack([np.where(covered, course_colour[:, c].take(r64) * sv, gap_colour[c]) for c in range(3)],
+                      axis=-1)
     open_knit = rng.random() < 0.2
     gap_px = (wale - 4 * yarn) / ctx.texel
     opacity = covered if open_knit and gap_px >= ctx.config.layers.hole_min_px else np.ones(shape, bool)
@@ -124,8 +128,8 @@ def lace(rng: np.random.Generator, ctx: Context, angle: float) -> tuple[Layer, d
             h = np.maximum(h, np.float32(thickness / 2) * cord * (cord > 0.3))
             opacity = opacity | solid | (cord > 0.3)
     variation = uniform(rng, ctx.config.layers.thread_colour_variation)
-    albedo = np.broadcast_to(colour, shape + (3,)) * (1 + variation * band_noise(
-        rng, shape, (2.0, 30.0)))[..., None]
+    shade = 1 + variation * band_noise(rng, shape, (2.0, 30.0))
+    albedo = np.stack([colour[c] * shade for c in range(3)], axis=-1)
     t = uniform(rng, (0.2, 0.6))
     layer = Layer(h.astype(np.float32), albedo.astype(np.float32), np.full(shape, uniform(rng, (0.5, 0.9)), np.float32),
                   np.full(shape, uniform(rng, (0.05, 0.4)), np.float32), np.full(shape, t, np.float32),
@@ -162,7 +166,7 @@ def leather(rng: np.random.Generator, ctx: Context, angle: float) -> tuple[Layer
     per_cell = (1 + variation * rng.standard_normal(64 * 64).astype(np.float32, copy=False))[cid % (64 * 64)]
     dark = np.float32(uniform(rng, (0.6, 0.95)))
     shade = per_cell * (1 - (1 - dark) * np.maximum(crease, pores))
-    albedo = base[None, None, :] * shade[..., None]
+    albedo = np.stack([base[c] * shade for c in range(3)], axis=-1)
     r0, s0 = uniform(rng, fc.leather_roughness), uniform(rng, fc.leather_specular)
     rough = np.clip(r0 + 0.25 * crease + 0.03 * fine, 0, 1)
     spec = np.clip(s0 * (1 - 0.5 * crease), 0, 1)
@@ -207,7 +211,9 @@ def felt(rng: np.random.Generator, ctx: Context, angle: float) -> tuple[Layer, d
     c2 = textile_colour(rng) if heather else c1
     mix = smoothstep(0.3, 0.7, value) if heather else np.zeros(shape, np.float32)
     variation = uniform(rng, ctx.config.layers.thread_colour_variation)
-    albedo = (c1 * (1 - mix)[..., None] + c2 * mix[..., None]) * (1 + variation * (0.5 * cov + 0.5 * floc))[..., None]
+    tone = 1 + variation * (0.5 * cov + 0.5 * floc)
+    keep = 1 - mix
+    albedo = np.stack([(c1[c] * keep + c2[c] * mix) * tone for c in range(3)], axis=-1)
     thickness = uniform(rng, (1.0, 4.0)) * 1e-3
     layer = Layer(height, albedo.astype(np.float32), np.full(shape, uniform(rng, (0.8, 1.0)), np.float32),
                   np.full(shape, uniform(rng, (0.0, 0.1)), np.float32),
@@ -227,7 +233,8 @@ def paper(rng: np.random.Generator, ctx: Context, angle: float) -> tuple[Layer, 
             "cream": hsv_colour(uniform(rng, (0.1, 0.15)), uniform(rng, (0.08, 0.2)), uniform(rng, (0.85, 0.95))),
             "kraft": hsv_colour(uniform(rng, (0.06, 0.1)), uniform(rng, (0.35, 0.6)), uniform(rng, (0.45, 0.7))),
             "coloured": textile_colour(rng, value=(0.4, 0.95), saturation=(0.2, 0.7))}[kind]
-    albedo = base[None, None, :] * (1 + 0.03 * floc + 0.02 * cov)[..., None]
+    tone = 1 + 0.03 * floc + 0.02 * cov
+    albedo = np.stack([base[c] * tone for c in range(3)], axis=-1)
     coated = rng.random() < 0.3
     rough = uniform(rng, (0.3, 0.5)) if coated else uniform(rng, (0.7, 0.95))
     spec = uniform(rng, (0.3, 0.6)) if coated else uniform(rng, (0.02, 0.15))

@@ -110,10 +110,10 @@ def rotation_angle(rng: np.random.Generator, config: SynthConfig) -> float:
 
 def blend_layers(a: Layer, b: Layer, mask: np.ndarray) -> Layer:
     """``b`` where ``mask`` (H, W) bool, else ``a``; heights are kept (each part keeps its own relief)."""
-    m3 = mask[..., None]
     return Layer(
         height=np.where(mask, b.height, a.height).astype(np.float32, copy=False),
-        albedo=np.where(m3, b.albedo, a.albedo).astype(np.float32, copy=False),
+        albedo=np.stack([np.where(mask, b.albedo[..., c], a.albedo[..., c]) for c in range(3)], axis=-1
+                        ).astype(np.float32, copy=False),
         roughness=np.where(mask, b.roughness, a.roughness).astype(np.float32, copy=False),
         specular=np.where(mask, b.specular, a.specular).astype(np.float32, copy=False),
         transmittance=np.where(mask, b.transmittance, a.transmittance).astype(np.float32, copy=False),

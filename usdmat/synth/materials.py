@@ -85,7 +85,8 @@ def _real_base(rng, layer: Layer, ctx: Context) -> dict:
     lum = luminance(layer.albedo)
     rel = lum / max(float(lum.mean()), 1e-6)
     keep = uniform(rng, ctx.config.pool.base_structure_keep)
-    layer.albedo = (real * (rel ** np.float32(keep))[..., None]).astype(np.float32, copy=False)
+    scale = rel ** np.float32(keep)
+    layer.albedo = np.stack([real[..., c] * scale for c in range(3)], axis=-1)
     return dict(p, structure_keep=keep)
 
 
@@ -133,8 +134,9 @@ def _print(rng, layer: Layer, ctx: Context) -> dict:
     m = mask.astype(np.float32)
     if pigment:
         cover = np.float32(uniform(rng, (0.7, 1.0)))
-        mm = (m * cover)[..., None]
-        layer.albedo = (layer.albedo * (1 - mm) + colour * mm).astype(np.float32, copy=False)
+        mm = m * cover
+        keep = 1 - mm
+        layer.albedo = np.stack([layer.albedo[..., c] * keep + colour[..., c] * mm for c in range(3)], axis=-1)
         r_ink, s_ink = uniform(rng, (0.3, 0.8)), uniform(rng, (0.1, 0.6))
         layer.roughness = (layer.roughness * (1 - m) + r_ink * m).astype(np.float32, copy=False)
         layer.specular = (layer.specular * (1 - m) + s_ink * m).astype(np.float32, copy=False)
@@ -144,7 +146,8 @@ def _print(rng, layer: Layer, ctx: Context) -> dict:
         p.update(mode="pigment", cover=float(cover), ink_roughness=r_ink, ink_specular=s_ink, ink_height_mm=ink_h * 1e3)
     else:
         filt = colour / np.float32(max(float(np.max(colour)), 1e-3)) if not use_real else colour / np.float32(0.95)
-        layer.albedo = (layer.albedo * (1 - m[..., None] + m[..., None] * filt)).astype(np.float32, copy=False)
+        keep = 1 - m
+        layer.albedo = np.stack([layer.albedo[..., c] * (keep + m * filt[..., c]) for c in range(3)], axis=-1)
         p.update(mode="dye")
     return p
 
@@ -167,8 +170,9 @@ def _flyaways(rng, layer: Layer, ctx: Context) -> dict:
     layer.height = np.where(on, np.maximum(layer.height, fibre_h), layer.height).astype(np.float32, copy=False)
     colour = textile_colour(rng) if rng.random() < 0.3 else layer.albedo.reshape(-1, 3).mean(0) * np.float32(
         uniform(rng, (0.8, 1.25)))
-    c = cov[..., None]
-    layer.albedo = (layer.albedo * (1 - c) + np.clip(colour, 0, 1) * c).astype(np.float32, copy=False)
+    keep = 1 - cov
+    colour = np.clip(colour, 0, 1)
+    layer.albedo = np.stack([layer.albedo[..., c] * keep + colour[c] * cov for c in range(3)], axis=-1)
     layer.opacity = layer.opacity | on
     layer.roughness = np.where(on, np.float32(uniform(rng, (0.3, 0.7))), layer.roughness).astype(np.float32, copy=False)
     layer.specular = np.where(on, np.float32(uniform(rng, (0.2, 0.7))), layer.specular).astype(np.float32, copy=False)

@@ -22,7 +22,7 @@ from scipy import fft as sfft
 from usdmat.color import srgb_to_linear
 from usdmat.errors import InputError
 from usdmat.synth.config import PoolConfig
-from usdmat.synth.noise import _packed, log_uniform, sample_bilinear, uniform
+from usdmat.synth.noise import log_uniform, sample_bilinear, uniform
 
 __all__ = [
     "SPLITS",
@@ -263,6 +263,6 @@ def warm(split: str | None = None) -> None:
     chosen = load_split()
     for side in (SPLITS if split is None else (split,)):
         for rel in chosen[side]["albedo"]:
-            _packed(_decode(rel))  # decoded and packed for `sample_bilinear`
+            _decode(rel)
         for rel in chosen[side]["normal"]:
             _relief(rel)

@@ -253,7 +253,7 @@ def corduroy(rng: np.random.Generator, ctx: Context, angle: float) -> tuple[Laye
     per_wale = (1 + variation * rng.standard_normal(_K).astype(np.float32, copy=False))[_mod(i, _K)]
     dark = np.float32(uniform(rng, (0.5, 0.85)))
     shade = (dark + (1 - dark) * smoothstep(0.0, 0.3, ridge)) * per_wale * (1 + 0.5 * variation * pile)
-    albedo = base[None, None, :] * shade[..., None]
+    albedo = np.stack([base[c] * shade for c in range(3)], axis=-1)
     rough = np.clip(uniform(rng, (0.7, 0.95)) + 0.03 * pile, 0, 1)
     spec = np.full(shape, uniform(rng, (0.05, 0.25)), np.float32) * ridge
     t = uniform(rng, (0.0, 0.08))
