@@ -24,6 +24,8 @@ def add_arguments(parser) -> None:
                         help="folder with delight.onnx and/or svbsdf.onnx (default: $USDMAT_MODELS, else the "
                              "shipped models)")
     parser.add_argument("--json", action="store_true", help="print the result as JSON instead of tables")
+    parser.add_argument("--no-coarse", action="store_true",
+                        help="skip delighting's multi-scale coarse pass (to measure what it adds)")
     parser.add_argument("--limit", type=int, default=None, metavar="N", help="evaluate the first N samples only")
 
 
@@ -39,6 +41,7 @@ def run(args) -> int:
         if not args.json and sys.stderr.isatty():
             print(f"\revaluating {done}/{total}", end="" if done < total else "\n", file=sys.stderr, flush=True)
 
-    result = evaluate(args.dataset, args.models, limit=args.limit, progress=progress)
+    result = evaluate(args.dataset, args.models, limit=args.limit, coarse=not args.no_coarse,
+                      progress=progress)
     print(to_json(result) if args.json else format_tables(result))
     return 0

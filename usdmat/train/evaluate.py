@@ -67,7 +67,7 @@ def _mean(values: list) -> float | None:
     return float(np.mean(finite)) if finite else None
 
 
-def evaluate(dataset, models_dir=None, *, limit: int | None = None, progress=None) -> dict:
+def evaluate(dataset, models_dir=None, *, limit: int | None = None, coarse: bool = True, progress=None) -> dict:
     """Run the models on every sample of `dataset` and build both tables.
 
     Parameters
@@ -75,6 +75,8 @@ def evaluate(dataset, models_dir=None, *, limit: int | None = None, progress=Non
     dataset : folder written by `usdmat.synth.dataset.write_dataset` (or `usdmat synth`)
     models_dir : folder with delight.onnx and/or svbsdf.onnx (default: see `usdmat.inference.registry`)
     limit : evaluate only the first `limit` samples
+    coarse : run delighting's multi-scale coarse pass, as `usdmat convert` does by default (False measures the
+        single-scale network, so the coarse pass's gain can be read off two runs)
     progress : callable(done, total)
 
     Returns
@@ -116,7 +118,7 @@ def evaluate(dataset, models_dir=None, *, limit: int | None = None, progress=Non
         lit = Scan(image=srgb_to_linear(s.directional), ppi=s.ppi, illumination="directional")
         diffuse = Scan(image=srgb_to_linear(s.diffuse), ppi=s.ppi, illumination="diffuse")
         no_delight = DelitScan.from_scan(lit, reason="evaluation baseline: no delighting")
-        delit = delight(lit, model=dm) if dm is not None else None
+        delit = delight(lit, model=dm, coarse=coarse) if dm is not None else None
         base = delighting_table(s.diffuse, s.directional, encoding="srgb")
         d_rows["no delighting"].append(base)
         record = {"index": i, "psnr_no_delighting": base["PSNR"]}
@@ -146,6 +148,7 @@ def evaluate(dataset, models_dir=None, *, limit: int | None = None, progress=Non
     result: dict = {
         "dataset": str(Path(dataset)),
         "count": count,
+        "coarse_pass": bool(coarse),
         "models": {k: m.info.to_json() for k, m in (("delight", dm), ("svbsdf", sm)) if m is not None},
         "delighting": {"rows": table(d_rows, ("PSNR", "SSIM", "dE", "FLIP", "LPIPS"))},
         "notes": {"LPIPS": LPIPS_UNAVAILABLE,
