@@ -39,7 +39,7 @@ from usdmat.imageio.read import (
     read_image,
     to_linear,
 )
-from usdmat.imageio.write import write_exr, write_jpeg, write_png, write_tiff
+from usdmat.imageio.write import write_exr, write_jpeg, write_png, write_png_bands, write_tiff
 
 __all__ = [
     "CHANNEL_MODES",
@@ -56,5 +56,6 @@ __all__ = [
     "write_exr",
     "write_jpeg",
     "write_png",
+    "write_png_bands",
     "write_tiff",
 ]
