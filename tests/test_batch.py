@@ -504,9 +504,10 @@ def test_ctrl_c_cancels_cleanly_and_a_rerun_resumes(tmp_path, mixed_inputs, mode
               str(_scan(tmp_path / "silk.png", 3))]
     cmd = [sys.executable, "-m", "usdmat", "batch", *inputs, "-o", str(lib), "--workers", "1",
            "--models", str(models_dir), "--quiet"]
-    proc = _start(cmd, tmp_path / "batch.log", env=_env({library.TASK_DELAY_ENV: "1"}))
+    # 4 s per task: wide enough that on a loaded CI machine the later scans cannot all finish before SIGINT lands.
+    proc = _start(cmd, tmp_path / "batch.log", env=_env({library.TASK_DELAY_ENV: "4"}))
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 90
         while not (first := [p.parent.name for p in lib.glob(f"*/{library.STAMP_NAME}")]):
             assert proc.poll() is None and time.monotonic() < deadline, (tmp_path / "batch.log").read_text()
             time.sleep(0.05)
