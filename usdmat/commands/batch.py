@@ -6,42 +6,14 @@ import argparse
 import json
 import sys
 
+from usdmat.commands.argtypes import non_negative_int, positive_float, positive_int
+
 __all__ = ["EXAMPLE", "HELP", "add_arguments", "convert_options", "run"]
 
 HELP = "convert many scans into an asset library (resumable; on this machine or a Dask cluster)"
 EXAMPLE = """usdmat batch scans/ more/*.tif -o library/ --workers 2
 usdmat batch 'scans/**/*.tif' -o /shared/library --scheduler tcp://10.0.0.5:8786
 usdmat batch scans/ -o library/ --json > batch.json   # rerun: finished scans are skipped"""
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a number >= 1, got {value}")
-    return value
-
-
-def _non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {value}")
-    return value
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text}")
-    return value
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -51,18 +23,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-o", "--out", required=True, metavar="LIBRARY",
                         help="library folder: one folder per asset, library.json and library.usda")
     cluster = parser.add_argument_group("cluster")
-    cluster.add_argument("--workers", type=_positive_int, metavar="N",
+    cluster.add_argument("--workers", type=positive_int, metavar="N",
                          help="worker processes on this machine (default: min(cores, scans to convert))")
     cluster.add_argument("--scheduler", metavar="tcp://HOST:PORT",
                          help="run on an existing Dask cluster instead; its workers must see the same paths")
-    cluster.add_argument("--retries", type=_non_negative_int, default=1, metavar="K",
+    cluster.add_argument("--retries", type=non_negative_int, default=1, metavar="K",
                          help="extra tries for a task that crashed or whose worker died (default 1); "
                               "a bad scan is not retried")
-    cluster.add_argument("--threads-per-worker", type=_positive_int, metavar="N",
+    cluster.add_argument("--threads-per-worker", type=positive_int, metavar="N",
                          help="scans converted at once per worker process (default 1); onnxruntime threads are "
                               "then cores // (workers x N)")
     conv = parser.add_argument_group("convert options (as `usdmat convert`; part of every job key)")
-    conv.add_argument("--ppi", type=_positive_float, help="scan resolution, for scans whose files record none")
+    conv.add_argument("--ppi", type=positive_float, help="scan resolution, for scans whose files record none")
     conv.add_argument("--illumination", choices=("auto", "directional", "diffuse"),
                       help="how the scans were lit (default auto); diffuse scans skip delighting")
     conv.add_argument("--profile", choices=("arkit", "full"), help="USDZ profile (default arkit)")
@@ -70,7 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                       help="MaterialX shading model (default openpbr)")
     conv.add_argument("--geometry", choices=("plane", "sphere", "cloth", "roll"),
                       help="preview shape carried by each .usdz (default plane)")
-    conv.add_argument("--max-texture", type=_positive_int, metavar="N", help="largest texture edge in pixels")
+    conv.add_argument("--max-texture", type=positive_int, metavar="N", help="largest texture edge in pixels")
     conv.add_argument("--exr", action="store_true", default=None, help="also write the maps as one half-float EXR")
     conv.add_argument("--no-coarse", action="store_true", default=None,
                       help="skip delighting's multi-scale coarse pass")

@@ -11,6 +11,8 @@ import argparse
 import json
 import sys
 
+from usdmat.commands.argtypes import positive_float, positive_int
+
 HELP = "convert one flatbed scan into a USD asset (delight, estimate the SVBSDF, export)"
 EXAMPLE = """\
 usdmat convert examples/scans/denim_directional.png -o out/
@@ -18,31 +20,11 @@ usdmat convert scan.tif -o out/ --name denim --ppi 1200 --illumination direction
 usdmat convert scan.tif -o out/ --json --quiet > report.json"""
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a number >= 1, got {value}")
-    return value
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text}")
-    return value
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scan", metavar="SCAN", help="scan file: TIFF, PNG, JPEG or EXR")
     parser.add_argument("-o", "--out", required=True, metavar="OUT", help="output folder; the asset goes to OUT/NAME/")
     parser.add_argument("--name", help="asset name (default: from the scan's file name)")
-    parser.add_argument("--ppi", type=_positive_float, help="scan resolution, when the file records none or a wrong one")
+    parser.add_argument("--ppi", type=positive_float, help="scan resolution, when the file records none or a wrong one")
     parser.add_argument("--illumination", choices=("auto", "directional", "diffuse"), default="auto",
                         help="auto (default): from the scan or its scanner profile, else directional; "
                              "diffuse scans (dual-lamp) skip delighting")
@@ -52,9 +34,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="MaterialX shading model (default openpbr)")
     parser.add_argument("--geometry", choices=("plane", "sphere", "cloth", "roll"), default="plane",
                         help="preview shape carried by the .usdz (default plane; the .usda has all of them)")
-    parser.add_argument("--max-texture", type=_positive_int, metavar="N", help="largest texture edge in pixels")
+    parser.add_argument("--max-texture", type=positive_int, metavar="N", help="largest texture edge in pixels")
     parser.add_argument("--exr", action="store_true", help="also write the maps as one half-float OpenEXR")
-    parser.add_argument("--threads", type=_positive_int, metavar="N",
+    parser.add_argument("--threads", type=positive_int, metavar="N",
                         help="inference threads (default: every CPU this process may use)")
     parser.add_argument("--models", metavar="DIR", help="folder with delight.onnx and svbsdf.onnx "
                         "(default: $USDMAT_MODELS, else the models shipped with usdmat)")

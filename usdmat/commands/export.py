@@ -11,31 +11,13 @@ import argparse
 import json
 import sys
 
+from usdmat.commands.argtypes import positive_float, positive_int
+
 HELP = "export a folder of material maps (<name>_basecolor.png, _normal, ...) as a USD asset"
 EXAMPLE = """\
 usdmat export examples/maps -o out/
 usdmat export maps/ -o out/ --name denim --ppi 600 --geometry cloth --shading standard_surface
 usdmat export maps/ -o out/ --max-texture 2048 --16bit --exr --json > report.json"""
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a number >= 1, got {value}")
-    return value
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not value > 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text}")
-    return value
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -44,7 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "_specular, _transmittance, _opacity images")
     parser.add_argument("-o", "--out", required=True, metavar="OUT", help="output folder; the asset goes to OUT/NAME/")
     parser.add_argument("--name", help="asset name (default: the maps' common file prefix, else the folder name)")
-    parser.add_argument("--ppi", type=_positive_float,
+    parser.add_argument("--ppi", type=positive_float,
                         help="resolution of the maps, when the files record none or a wrong one")
     parser.add_argument("--profile", choices=("arkit", "full"), default="arkit",
                         help="arkit (default): the .usdz has UsdPreviewSurface only (Quick Look); "
@@ -53,7 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="MaterialX shading model (default openpbr)")
     parser.add_argument("--geometry", choices=("plane", "sphere", "cloth", "roll"), default="plane",
                         help="preview shape of the .usdz and the selected variant of the .usda (default plane)")
-    parser.add_argument("--max-texture", type=_positive_int, metavar="N",
+    parser.add_argument("--max-texture", type=positive_int, metavar="N",
                         help="largest texture edge in pixels (larger maps are downsampled, physical size kept)")
     parser.add_argument("--exr", action="store_true", help="also write every map into one half-float OpenEXR")
     parser.add_argument("--16bit", dest="bits16", action="store_true",

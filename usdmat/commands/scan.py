@@ -13,6 +13,8 @@ import sys
 import time
 from pathlib import Path
 
+from usdmat.commands.argtypes import positive_float, positive_int
+
 __all__ = ["EXAMPLE", "HELP", "add_arguments", "run"]
 
 HELP = "scan with a SANE scanner to a 16-bit TIFF (PPI in its metadata, device in a sidecar); --convert makes the asset"
@@ -23,35 +25,15 @@ usdmat scan -o out/ --device epson2:libusb:001:004 --ppi 1200 --convert --name d
 usdmat scan -o out/ --device test --ppi 100 --sane-option='--test-picture=Color pattern' --convert"""
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a number >= 1, got {value}")
-    return value
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text}")
-    return value
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-o", "--out", required=True, metavar="OUT",
                         help="output folder (the scan is OUT/NAME.tiff, the asset OUT/NAME/), or a .tiff path")
     parser.add_argument("--device", metavar="ID", help="SANE device name as `scanimage -L` prints it "
                         "(e.g. epson2:libusb:001:004; `test` is SANE's test device); default: SANE's first device")
-    parser.add_argument("--ppi", type=_positive_int, default=600, help="scan resolution (default 600)")
+    parser.add_argument("--ppi", type=positive_int, default=600, help="scan resolution (default 600)")
     parser.add_argument("--mode", choices=("color", "gray"), default="color", help="default color")
     parser.add_argument("--depth", type=int, choices=(16, 8), default=16, help="bits per sample (default 16)")
-    parser.add_argument("--timeout", type=_positive_float, default=900.0, metavar="S",
+    parser.add_argument("--timeout", type=positive_float, default=900.0, metavar="S",
                         help="seconds before the scan is cancelled (default 900)")
     parser.add_argument("--sane-option", action="append", default=[], metavar="OPT",
                         help="extra scanimage option, repeatable; write it with '=' so it is not read as a usdmat "
@@ -64,9 +46,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--profile", choices=("arkit", "full"), default="arkit", help="export profile (default arkit)")
     group.add_argument("--shading", choices=("openpbr", "standard_surface"), default="openpbr")
     group.add_argument("--geometry", choices=("plane", "sphere", "cloth", "roll"), default="plane")
-    group.add_argument("--max-texture", type=_positive_int, metavar="N", help="largest texture edge in pixels")
+    group.add_argument("--max-texture", type=positive_int, metavar="N", help="largest texture edge in pixels")
     group.add_argument("--exr", action="store_true", help="also write the maps as one half-float OpenEXR")
-    group.add_argument("--threads", type=_positive_int, metavar="N", help="inference threads")
+    group.add_argument("--threads", type=positive_int, metavar="N", help="inference threads")
     group.add_argument("--models", metavar="DIR", help="folder with delight.onnx and svbsdf.onnx")
     parser.add_argument("--json", action="store_true", help="print the scan sidecar (and the asset report) as JSON")
     parser.add_argument("--quiet", action="store_true", help="print nothing but errors")
