@@ -22,7 +22,11 @@ ROOT = Path(__file__).resolve().parents[1]
 needs_scanimage = pytest.mark.skipif(shutil.which("scanimage") is None,
                                      reason="scanimage not installed (apt-get install sane-utils; .ci/run does)")
 # SANE's test device: a small colour test pattern keeps a frame under 0.1 s.
+# SANE's test backend 1.1.1 sometimes hangs in finish_pass (terminating its reader thread) when a frame is larger
+# than the 64 KiB pipe buffer: 9 of 40 runs of this pattern at 100 PPI hung here, 0 of 80 at 75 PPI (62 KiB).
+# So every scan in these tests stays at 75 PPI, 40 x 30 mm, 16-bit, and gets a short --timeout so a hang fails fast.
 TEST_PATTERN = ["--test-picture=Color pattern", "-x", "40", "-y", "30"]
+TEST_TIMEOUT = ["--timeout", "60"]
 
 
 # --- an in-process USB bus --------------------------------------------------------------------------------------
@@ -211,7 +215,7 @@ def _read_tiff(path):
 
 @needs_scanimage
 def test_acquire_from_sane_test_device(tmp_path):
-    out = sane.acquire(tmp_path / "frame.tiff", device="test", ppi=75, depth=16, options=TEST_PATTERN)
+    out = sane.acquire(tmp_path / "frame.tiff", device="test", ppi=75, depth=16, options=TEST_PATTERN, timeout=60)
     assert out == tmp_path / "frame.tiff"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["frame.json", "frame.tiff"]  # no temp files left
     pixels, meta = _read_tiff(out)
@@ -302,7 +306,7 @@ def test_tag_resolution_keeps_16_bit_samples(tmp_path):
 @needs_scanimage
 def test_scan_command_without_convert(tmp_path, capsys):
     target = tmp_path / "new" / "folder"
-    argv = ["-o", str(target), "--device", "test", "--ppi", "75", "--name", "swatch", "--json"]
+    argv = ["-o", str(target), "--device", "test", "--ppi", "75", "--name", "swatch", "--json", *TEST_TIMEOUT]
     argv += [f"--sane-option={o}" for o in TEST_PATTERN]
     assert main(["scan", *argv]) == 0
     printed = json.loads(capsys.readouterr().out)
@@ -327,8 +331,8 @@ def test_scan_convert_records_the_device(tmp_path, monkeypatch, capsys):
     onnx_fixtures.svbsdf_model(models)
     v850 = next(p for p in discovery.lookup(0x04B8, 0x0151) if p.model == "Perfection V850 Pro")
     monkeypatch.setattr(discovery, "profile_for_sane_device", lambda name, backend=None: v850)
-    argv = ["-o", str(tmp_path / "out"), "--device", "test", "--ppi", "100", "--name", "swatch", "--convert",
-            "--models", str(models), "--json"] + [f"--sane-option={o}" for o in TEST_PATTERN]
+    argv = ["-o", str(tmp_path / "out"), "--device", "test", "--ppi", "75", "--name", "swatch", "--convert",
+            "--models", str(models), "--json", *TEST_TIMEOUT] + [f"--sane-option={o}" for o in TEST_PATTERN]
     assert main(["scan", *argv]) == 0
     report = json.loads(capsys.readouterr().out)["report"]
     device = report["extra"]["scan"]["device"]
@@ -343,8 +347,8 @@ def test_scan_convert_records_the_device(tmp_path, monkeypatch, capsys):
 @pytest.mark.skipif(not (ROOT / "usdmat" / "models" / "delight.onnx").is_file(),
                     reason="needs the shipped models (usdmat/models/delight.onnx, svbsdf.onnx), not trained yet")
 def test_scan_convert_gives_a_valid_asset(tmp_path):
-    argv = ["scan", "-o", str(tmp_path), "--device", "test", "--ppi", "100", "--name", "testscan", "--convert",
-            "--quiet"] + [f"--sane-option={o}" for o in TEST_PATTERN]
+    argv = ["scan", "-o", str(tmp_path), "--device", "test", "--ppi", "75", "--name", "testscan", "--convert",
+            "--quiet", *TEST_TIMEOUT] + [f"--sane-option={o}" for o in TEST_PATTERN]
     assert main(argv) == 0
     asset = tmp_path / "testscan"
     report = json.loads((asset / "report.json").read_text(encoding="utf-8"))
