@@ -175,8 +175,8 @@ def torch_from_onnx(model_path: Path):
 
     model = onnx.load(str(model_path))
     inits = {i.name: torch.from_numpy(numpy_helper.to_array(i).copy()) for i in model.graph.initializer}
-    supported = {"Conv", "Relu", "LeakyRelu", "MaxPool", "Resize", "Concat", "Split", "Sigmoid", "Tanh",
-                 "Identity", "Add", "Mul"}
+    supported = {"Conv", "Relu", "LeakyRelu", "MaxPool", "AveragePool", "ReduceMean", "ReduceMax", "Resize",
+                 "Concat", "Split", "Sigmoid", "Tanh", "Identity", "Add", "Mul"}
     unknown = sorted({n.op_type for n in model.graph.node} - supported)
     if unknown:
         raise NotImplementedError(f"no torch equivalent here for ONNX op(s) {unknown}")
@@ -205,9 +205,27 @@ def torch_from_onnx(model_path: Path):
                 y = F.leaky_relu(ins[0], a.get("alpha", 0.01))
             elif op == "MaxPool":
                 y = F.max_pool2d(ins[0], a["kernel_shape"], a.get("strides", a["kernel_shape"]))
+            elif op == "AveragePool":
+                pads = a.get("pads", [0, 0, 0, 0])
+                if pads[0] != pads[2] or pads[1] != pads[3]:
+                    raise NotImplementedError("asymmetric AveragePool padding")
+                y = F.avg_pool2d(ins[0], a["kernel_shape"], a.get("strides", a["kernel_shape"]),
+                                 padding=(pads[0], pads[1]), count_include_pad=bool(a.get("count_include_pad", 0)))
+            elif op in ("ReduceMean", "ReduceMax"):
+                axes = ins[1].tolist() if len(ins) > 1 and ins[1] is not None else a["axes"]
+                keep = bool(a.get("keepdims", 1))
+                y = (ins[0].mean(dim=axes, keepdim=keep) if op == "ReduceMean"
+                     else ins[0].amax(dim=axes, keepdim=keep))
             elif op == "Resize":
                 scales = ins[2].tolist()
-                y = F.interpolate(ins[0], scale_factor=scales[2:], mode="nearest")
+                mode = a.get("mode", b"nearest").decode()
+                transform = a.get("coordinate_transformation_mode", b"half_pixel").decode()
+                if mode == "linear" and transform == "half_pixel":
+                    y = F.interpolate(ins[0], scale_factor=scales[2:], mode="bilinear", align_corners=False)
+                elif mode == "nearest":
+                    y = F.interpolate(ins[0], scale_factor=scales[2:], mode="nearest")
+                else:
+                    raise NotImplementedError(f"Resize mode {mode!r} with {transform!r}")
             elif op == "Concat":
                 y = torch.cat(ins, dim=a["axis"])
             elif op == "Split":

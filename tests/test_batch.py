@@ -374,9 +374,17 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def _default_sigint() -> None:
+    # A terminal's Ctrl-C reaches a process whose SIGINT is the default. A non-interactive shell starts background
+    # jobs with SIGINT ignored (POSIX), and an ignored signal stays ignored through exec, so Python would never
+    # raise KeyboardInterrupt: the cause of this test's earlier "flaky under load" failures (exit 0 instead of 130).
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _start(cmd, log: Path, env=None) -> subprocess.Popen:
     # own process group, so teardown reaches a nanny's worker child too
-    return subprocess.Popen(cmd, stdout=log.open("wb"), stderr=subprocess.STDOUT, env=env, start_new_session=True)
+    return subprocess.Popen(cmd, stdout=log.open("wb"), stderr=subprocess.STDOUT, env=env, start_new_session=True,
+                            preexec_fn=_default_sigint)
 
 
 def _stop(proc: subprocess.Popen) -> None:
@@ -491,9 +499,6 @@ def test_worker_killed_mid_task_loses_nothing(tmp_path, mixed_inputs, models_dir
     _assert_library_usda_composes(lib, ["denim"])
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "known flaky on a loaded machine: in 2 of 4 runs with both cores busy, SIGINT to the process group did not "
-    "interrupt the batch (it finished with exit 0). Passes when run alone; to be investigated (issue 7)."))
 def test_ctrl_c_cancels_cleanly_and_a_rerun_resumes(tmp_path, mixed_inputs, models_dir, capsys):
     """`usdmat batch` in its own process group gets SIGINT (what a terminal's Ctrl-C sends) after the first asset.
 
