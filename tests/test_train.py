@@ -317,6 +317,18 @@ def test_shipped_configs_load():
     assert len(keys) == 1
 
 
+def test_bank_key_follows_the_generator_version(monkeypatch):
+    """A cached synthetic bank is not reused after the generator's output changed (SYNTH_VERSION)."""
+    from usdmat.synth import render
+    from usdmat.train.config import load_config
+    from usdmat.train.data import bank_key
+
+    cfg = load_config(ROOT / "configs" / "delight_full.toml")
+    before = bank_key(cfg.data, cfg.task)
+    monkeypatch.setattr(render, "SYNTH_VERSION", render.SYNTH_VERSION + 1)
+    assert bank_key(cfg.data, cfg.task) != before
+
+
 @pytest.mark.parametrize("change, message", [
     ({"train": {"stpes": 3}}, "unknown key"),
     ({"train": {"steps": "many"}}, "integer"),

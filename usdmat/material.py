@@ -114,7 +114,11 @@ class Svbsdf:
         band = 256  # rows per band: the checks below need no full-size temporaries
         for r0 in range(0, h, band):
             normal = self.normal[r0:r0 + band]
-            lengths = np.linalg.norm(normal, axis=-1)
+            # |n| plane by plane: np.linalg.norm over a length-3 last axis is several times slower
+            lengths = normal[..., 0] * normal[..., 0]
+            lengths += normal[..., 1] * normal[..., 1]
+            lengths += normal[..., 2] * normal[..., 2]
+            np.sqrt(lengths, out=lengths)
             if np.abs(lengths - 1.0).max(initial=0.0) > 1e-3:
                 raise InputError("Svbsdf.normal: vectors must have unit length (renormalise before building an "
                                  "Svbsdf)")

@@ -7,6 +7,7 @@ searched over 3x3 neighbours, fibres are short curves splatted with ``np.bincoun
 
 from __future__ import annotations
 
+import functools
 import sys
 
 import numpy as np
@@ -67,22 +68,30 @@ def rotate(x: np.ndarray, y: np.ndarray, angle_rad: float) -> tuple[np.ndarray, 
     return c * x + s * y, -s * x + c * y
 
 
-_FREQS: dict = {}
+#: Past _CUT / short the spectrum's high roll-off exp(-f² short² / 2) is below exp(-_CUT² / 2) = 2e-3 (power 5e-6):
+#: `band_noise` draws no frequency beyond it.
+_CUT = 3.5
 
 
-def _freqs(shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Frequency grids of ``rfft2`` on ``shape`` (cached per process, read-only): fy (H, 1), fx (1, W//2+1) and
-    their isotropic f² = fx² + fy² (H, W//2+1)."""
-    key = tuple(int(v) for v in shape)
-    hit = _FREQS.get(key)
-    if hit is None:
-        fy = sfft.fftfreq(key[0]).astype(np.float32)[:, None]
-        fx = sfft.rfftfreq(key[1]).astype(np.float32)[None, :]
-        f2 = fx * fx + fy * fy
-        for arr in (fy, fx, f2):
-            arr.setflags(write=False)
-        hit = _FREQS[key] = (fy, fx, f2)
-    return hit
+@functools.lru_cache(maxsize=64)
+def _freqs(coarse: tuple[int, int], shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Frequency grids of ``rfft2`` on the ``coarse`` (h, w) grid in cycles per pixel of the full ``shape`` (coarse
+    index k is frequency k / N, N the full length), cached read-only: fy (h, 1), fx (1, w//2+1), f² (h, w//2+1)."""
+    fy = (sfft.fftfreq(coarse[0]) * (coarse[0] / shape[0])).astype(np.float32)[:, None]
+    fx = (sfft.rfftfreq(coarse[1]) * (coarse[1] / shape[1])).astype(np.float32)[None, :]
+    f2 = fx * fx + fy * fy
+    for arr in (fy, fx, f2):
+        arr.setflags(write=False)
+    return fy, fx, f2
+
+
+def _coarse_len(n: int, reach: float) -> int:
+    """Smallest FFT-friendly even length whose Nyquist frequency (in cycles per full-grid pixel, n samples) lies
+    beyond ``reach``; ``n`` itself where that saves nothing."""
+    m = sfft.next_fast_len(2 * int(np.ceil(n * reach)) + 2, real=True)
+    while m % 2:
+        m = sfft.next_fast_len(m + 1, real=True)
+    return min(n, m)
 
 
 def band_noise(
@@ -100,13 +109,27 @@ def band_noise(
     Power falls as ``|f|^-beta`` between the wavelengths ``wavelength_px = (short, long)`` (pixels), with Gaussian
     roll-offs outside. ``anisotropy > 1`` stretches the features along ``angle_rad`` (measured from image x).
 
+    White noise is filtered in Fourier space. It is drawn only on the coarsest grid whose frequencies cover the
+    band (up to ``_CUT / short``, stretched by the anisotropy); its spectrum, shaped and zero-padded to the full
+    size, is inverted there (exact Fourier upsampling). The power spectrum is that of full-size white noise filtered
+    the same way, less the negligible tail past the cut, and a smooth field costs a few small FFTs and random draws
+    instead of a full-size pair.
+
     Returns
     -------
     (H, W) float32, or (count, H, W) when ``count > 1``. Periodic.
     """
     short, long_ = max(float(wavelength_px[0]), 2.0), max(float(wavelength_px[1]), 2.0)
     short, long_ = min(short, long_), max(short, long_)
-    fy, fx, f2_iso = _freqs(shape)
+    h, w = (int(v) for v in shape)
+    # the cut f² = (_CUT / short)² is an ellipse (semi-axes r / anisotropy along angle_rad, r across): the coarse
+    # grid covers its bounding box, so stretched features along an image axis need few samples along the other
+    r = _CUT / short
+    c2, s2 = np.cos(angle_rad) ** 2, np.sin(angle_rad) ** 2
+    r_along = r / float(anisotropy)
+    hc = _coarse_len(h, float(np.sqrt(r_along * r_along * s2 + r * r * c2)))
+    wc = _coarse_len(w, float(np.sqrt(r_along * r_along * c2 + r * r * s2)))
+    fy, fx, f2_iso = _freqs((hc, wc), (h, w))
     if anisotropy == 1.0 and angle_rad == 0.0:
         f2 = f2_iso  # the rotation below is then exactly the identity
     else:
@@ -128,13 +151,34 @@ def band_noise(
     np.subtract(1.0, lo, out=lo)
     hi *= lo
     amp *= hi
-    amp[0, 0] = 0.0
-    white = rng.standard_normal((count,) + tuple(shape), dtype=np.float32)
+    amp[0, 0] = 0.0  # zero mean
+    white = rng.standard_normal((count, hc, wc), dtype=np.float32)
     spec = sfft.rfft2(white, workers=1)
     del white
     spec *= amp
-    out = sfft.irfft2(spec, s=shape, workers=1, overwrite_x=True).astype(np.float32, copy=False)
-    out /= np.maximum(out.std(axis=(1, 2), keepdims=True), np.float32(1e-12))
+    cols = spec.shape[2]
+    if wc < w:  # the coarse Nyquist column (and row, below) lies past the cut: dropped rather than split in two
+        cols = wc // 2
+        spec = spec[:, :, :cols]
+    if hc < h:
+        half = hc // 2
+        full = np.zeros((count, h, cols), spec.dtype)
+        full[:, :half] = spec[:, :half]  # frequencies 0 .. half - 1
+        full[:, h - half + 1:] = spec[:, half + 1:]  # and -(half - 1) .. -1, at the end as the FFT has them
+        spec = full
+    # unit variance from the spectrum (Parseval, mean already 0): columns 1 .. of the one-sided spectrum stand
+    # for two conjugate ones, except a full-size Nyquist column
+    power = np.square(spec.real, dtype=np.float64) + np.square(spec.imag, dtype=np.float64)
+    weight = np.full(cols, 2.0)
+    weight[0] = 1.0
+    if w % 2 == 0 and cols == w // 2 + 1:
+        weight[-1] = 1.0
+    var = power.sum(axis=1) @ weight / float(h * w) ** 2  # (count,): mean square of the output
+    spec *= (1.0 / np.sqrt(np.maximum(var, 1e-24))).astype(np.float32)[:, None, None]
+    # separable inverse: along the rows only over the columns that are not zero, then along the columns (the
+    # real inverse pads the missing high frequencies with zeros itself)
+    spec = sfft.ifft(spec, axis=1, workers=1, overwrite_x=True)
+    out = sfft.irfft(spec, n=w, axis=2, workers=1, overwrite_x=True).astype(np.float32, copy=False)
     return out[0] if count == 1 else out
 
 
@@ -246,35 +290,78 @@ def splat_fibres(
     fibre = np.repeat(np.arange(count), pts_per)
     starts = np.cumsum(pts_per) - pts_per
     t = ((np.arange(pts_per.sum()) - starts[fibre]) / (pts_per[fibre] - 1)).astype(np.float32)
-    b0, b1, b2 = (1 - t) ** 2, 2 * (1 - t) * t, t * t
-    p0, p1, p2 = p0.astype(np.float32), p1.astype(np.float32), p2.astype(np.float32)
-    r = (b0 * p0[fibre, 0] + b1 * p1[fibre, 0] + b2 * p2[fibre, 0]) % np.float32(h)
-    c = (b0 * p0[fibre, 1] + b1 * p1[fibre, 1] + b2 * p2[fibre, 1]) % np.float32(w)
-    r0, c0 = r.astype(np.int64), c.astype(np.int64)  # r, c >= 0: truncation is floor
-    fr, fc = r - r0, c - c0
+    # the quadratic Bézier as a polynomial in t, its coefficients gathered per point (one gather each):
+    # p0 (1 - t)² + 2 p1 (1 - t) t + p2 t² = p0 + t (2 (p1 - p0) + t (p0 - 2 p1 + p2))
+    coef = np.stack([p0, 2 * (p1 - p0), p0 - 2 * p1 + p2]).astype(np.float32)  # (3, count, 2)
+
+    def curve(axis: int, n: int) -> np.ndarray:
+        a0, a1, a2 = (coef[k, :, axis].take(fibre) for k in range(3))
+        a2 *= t
+        a2 += a1
+        a2 *= t
+        a2 += a0
+        return a2
+
+    def cell(x: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Integer cell (wrapped into [0, n)), the next one, and the fraction; an integer modulo, as a float
+        modulo is several times slower."""
+        fl = np.floor(x)
+        frac = x - fl  # exact
+        i0 = fl.astype(np.int64) % n
+        i1 = i0 + 1
+        i1[i1 == n] = 0
+        return i0, i1, frac
+
+    r0, r1, fr = cell(curve(0, h), h)
+    c0, c1, fc = cell(curve(1, w), w)
+    r0 *= w
+    r1 *= w
     weight = (lengths / pts_per).astype(np.float32)[fibre]  # length per point: coverage ~ length in the pixel
-    wval = weight * value.astype(np.float32)[fibre]
-    r1, c1 = (r0 + 1) % h, (c0 + 1) % w
-    r0, c0 = r0 % h, c0 % w
-    cov = np.zeros(h * w, np.float64)
-    val = np.zeros(h * w, np.float64)
-    for rr, cc, wgt in ((r0, c0, (1 - fr) * (1 - fc)), (r1, c0, fr * (1 - fc)), (r0, c1, (1 - fr) * fc),
-                        (r1, c1, fr * fc)):
-        idx = rr * w + cc
-        cov += np.bincount(idx, wgt * weight, minlength=h * w)
-        if with_value:
-            val += np.bincount(idx, wgt * wval, minlength=h * w)
+    # the four bilinear corners of every point in one bincount: one pass over the output map instead of four
+    n_pts = fibre.size
+    idx = np.empty((4, n_pts), np.int64)
+    wgt = np.empty((4, n_pts), np.float64)
+    gr, gc = 1 - fr, 1 - fc
+    for k, (rr, cc, wr, wc) in enumerate(((r0, c0, gr, gc), (r1, c0, fr, gc), (r0, c1, gr, fc), (r1, c1, fr, fc))):
+        np.add(rr, cc, out=idx[k])
+        np.multiply(wr, wc, out=wgt[k])
+    wgt *= weight
+    cov = np.bincount(idx.ravel(), wgt.ravel(), minlength=h * w).reshape(h, w).astype(np.float32)
     sigma = max(width_px / 2.35, 0.5)
-    cov = cov.reshape(h, w).astype(np.float32)
-    val = val.reshape(h, w).astype(np.float32)
     # a fibre of width w covers ~w pixels across its length: scale so a lone fibre's centre line reads about 1
-    scale = max(width_px, 1.0)
-    cov_b = blur(cov, sigma, mode="wrap") * np.float32(scale)
+    scale = np.float32(max(width_px, 1.0))
+    cov_b = _fibre_blur(cov, sigma)
+    cov_b *= scale
     if not with_value:
-        return cov_b.astype(np.float32), np.full(shape, 0.5, np.float32)
-    val_b = blur(val, sigma, mode="wrap") * np.float32(scale)
+        return cov_b, np.full(shape, 0.5, np.float32)
+    wgt *= value.take(fibre)  # the same corners, weighted by the fibre's value
+    val = np.bincount(idx.ravel(), wgt.ravel(), minlength=h * w).reshape(h, w).astype(np.float32)
+    val_b = _fibre_blur(val, sigma)
+    val_b *= scale
     fibre_value = np.where(cov_b > 1e-6, val_b / np.maximum(cov_b, 1e-6), 0.5)
-    return cov_b.astype(np.float32), fibre_value.astype(np.float32)
+    return cov_b, fibre_value.astype(np.float32)
+
+
+def _fibre_blur(x: np.ndarray, sigma: float) -> np.ndarray:
+    """Periodic Gaussian blur of a splat, (H, W) float32. Fibres are mostly thinner than 2 px (sigma 0.5): there
+    the 3-tap kernel [w, 1 - 2w, w], w = sigma² / 2 (the same variance, as the sensor's blur) costs a few slices
+    instead of a general convolution."""
+    if sigma > 0.8 or min(x.shape) < 3:
+        return blur(x, sigma, mode="wrap")
+    w = np.float32(0.5 * sigma * sigma)
+    for axis in (0, 1):
+        xs = np.moveaxis(x, axis, 0)
+        out = np.empty(x.shape, np.float32)
+        os_ = np.moveaxis(out, axis, 0)
+        np.add(xs[:-2], xs[2:], out=os_[1:-1])  # prev + next, wrapping at the ends
+        np.add(xs[-1], xs[1], out=os_[0])
+        np.add(xs[-2], xs[0], out=os_[-1])
+        out -= x
+        out -= x
+        out *= w
+        out += x
+        x = out
+    return x
 
 
 def _reflect(idx: np.ndarray, n: int) -> np.ndarray:

@@ -32,8 +32,9 @@ __all__ = [
     "resolve_families",
 ]
 
-#: Bumped whenever the same seed would give different bytes.
-SYNTH_VERSION = 1
+#: Bumped whenever the same seed would give different bytes. 2: band-limited noise drawn on a coarse grid (fewer
+#: random draws), 16-bit uniforms for the sensor noise, 3-tap blur of thin fibres.
+SYNTH_VERSION = 2
 MIN_SIZE = 16
 MAX_SIZE = 4096
 #: Accepted explicit PPI (the default draw is `SensorConfig.ppi_range`).

@@ -106,17 +106,20 @@ def _blur3(x: np.ndarray, sigma: float, axis: int) -> np.ndarray:
         idx[axis] = slice(start, stop)
         return tuple(idx)
 
-    nb = np.empty(x.shape, np.float32)  # prev + next, edges replicated
+    # x + w (prev + next - 2 x) built in the output array: one full-size allocation (fresh pages cost more than
+    # the extra pass)
+    out = np.empty(x.shape, np.float32)  # prev + next, edges replicated
     if n > 1:
-        np.add(x[sl(0, n - 2)], x[sl(2, n)], out=nb[sl(1, n - 1)])
-        np.add(x[sl(0, 1)], x[sl(1, 2)], out=nb[sl(0, 1)])
-        np.add(x[sl(n - 2, n - 1)], x[sl(n - 1, n)], out=nb[sl(n - 1, n)])
+        np.add(x[sl(0, n - 2)], x[sl(2, n)], out=out[sl(1, n - 1)])
+        np.add(x[sl(0, 1)], x[sl(1, 2)], out=out[sl(0, 1)])
+        np.add(x[sl(n - 2, n - 1)], x[sl(n - 1, n)], out=out[sl(n - 1, n)])
     else:
-        np.add(x, x, out=nb)
-    nb *= w
-    centre = (np.float32(1.0) - 2 * w) * x
-    centre += nb
-    return centre
+        np.add(x, x, out=out)
+    out -= x
+    out -= x
+    out *= w
+    out += x
+    return out
 
 
 def _encode_unit(x: np.ndarray) -> np.ndarray:
@@ -158,7 +161,8 @@ def apply_sensor(linear_cf: np.ndarray, draw: SensorDraw, rng: np.random.Generat
     -----
     The noise is Gaussian with the shot + read variance ``I / N + sigma_r²``, drawn as a sum of two uniforms scaled
     to unit variance (a triangular distribution: four times cheaper than numpy's normal, and at these levels the
-    shape is indistinguishable after quantisation).
+    shape is indistinguishable after quantisation). The uniforms are 16-bit integers (two per 32-bit draw of the
+    generator, half the cost of float draws; 65536 levels are far finer than any code step).
     """
     rows_sigma, cols_sigma = ((draw.blur_along, draw.blur_across) if draw.scan_axis == "y"
                               else (draw.blur_across, draw.blur_along))
@@ -167,13 +171,17 @@ def apply_sensor(linear_cf: np.ndarray, draw: SensorDraw, rng: np.random.Generat
     eg = element_gain[None, None, :] if draw.scan_axis == "y" else element_gain[None, :, None]
     x = np.multiply(x, gains * eg, out=x) if x is not linear_cf else x * (gains * eg)
     lf = np.float32(light_factor)
+    # a + b - 65535 (a, b uniform on 0..65535) has variance 2 (65536² - 1) / 12: the unit-variance scale k is
+    # folded into the variance, sigma·k = sqrt(var·k²)
+    k2 = 6.0 / 65536.0 ** 2
     var = np.maximum(x, 0.0)
-    var *= np.float32(1.0 / (draw.photons_at_white * lf))
-    var += np.float32(draw.read_noise / lf) ** 2
-    u = rng.random(x.shape, dtype=np.float32)
-    u += rng.random(x.shape, dtype=np.float32)
-    u -= np.float32(1.0)
-    u *= np.float32(np.sqrt(6.0))
+    var *= np.float32(k2 / (draw.photons_at_white * lf))
+    var += np.float32(k2 * (draw.read_noise / lf) ** 2)
+    ab = rng.integers(0, 1 << 16, size=(2,) + x.shape, dtype=np.uint16)
+    u = ab[0].astype(np.float32)
+    u += ab[1]
+    u -= np.float32(65535.0)
+    del ab
     np.sqrt(var, out=var)
     var *= u
     x += var
@@ -184,4 +192,6 @@ def apply_sensor(linear_cf: np.ndarray, draw: SensorDraw, rng: np.random.Generat
         rgb = np.moveaxis(codes.astype(np.uint8), 0, -1)
         return np.divide(jpeg_roundtrip(np.ascontiguousarray(rgb), draw.jpeg_quality), levels, dtype=np.float32)
     out = np.empty(codes.shape[1:] + codes.shape[:1], np.float32)
-    return np.divide(np.moveaxis(codes, 0, -1), levels, out=out)  # scale and go channels-last in one pass
+    for c, plane in enumerate(codes):  # scale and go channels-last: contiguous reads, one strided write per plane
+        np.divide(plane, levels, out=out[..., c])
+    return out

@@ -308,6 +308,10 @@ def bank_key(data, task: str, **overrides) -> str:
               "input", "delight_model", "bank_count", "seed_offset", "pool_split", "clean_fraction"):
         fields.pop(k, None)
     fields |= {"maps": _with_maps(data, task)} | _resolve(data, overrides)
+    if data.source == "synth":
+        from usdmat.synth.render import SYNTH_VERSION
+
+        fields["synth_version"] = SYNTH_VERSION  # a generator change must not reuse a bank rendered before it
     return hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()[:16]
 
 
