@@ -349,11 +349,12 @@ def main(argv=None) -> int:
                     plans.append((f"coarse 1/{factor}", (-(-shape[0] // factor), -(-shape[1] // factor))))
             for label, pshape in plans:
                 plan = plan_tiles(pshape, receptive_field=info.receptive_field, multiple=info.size_multiple,
-                                  tile=tile)
+                                  tile=tile, halo=info.tile_halo)  # the layout `infer` uses
                 flops = 2.0 * conv_macs(Path(info.path), plan.tile_shape) * plan.count
                 total_flops += flops
                 passes.append((kind, label, plan, flops))
-                print(f"  {kind} {label}: {plan.count} tiles of {plan.tile_shape[0]}x{plan.tile_shape[1]} "
+                halo = info.tile_halo or -(-info.receptive_field // 2)
+                print(f"  {kind} {label}: {plan.count} tiles of {plan.tile_shape[0]}x{plan.tile_shape[1]}, halo {halo} px "
                       f"(overhead x{plan.processed_pixels / (pshape[0] * pshape[1]):.2f}), {flops / 1e12:.3f} TFLOP")
         gflops = gemm_gflops(args.threads)
         floor = total_flops / (gflops * 1e9)

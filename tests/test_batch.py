@@ -374,17 +374,16 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _default_sigint() -> None:
-    # A terminal's Ctrl-C reaches a process whose SIGINT is the default. A non-interactive shell starts background
-    # jobs with SIGINT ignored (POSIX), and an ignored signal stays ignored through exec, so Python would never
-    # raise KeyboardInterrupt: the cause of this test's earlier "flaky under load" failures (exit 0 instead of 130).
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-
 def _start(cmd, log: Path, env=None) -> subprocess.Popen:
     # own process group, so teardown reaches a nanny's worker child too
-    return subprocess.Popen(cmd, stdout=log.open("wb"), stderr=subprocess.STDOUT, env=env, start_new_session=True,
-                            preexec_fn=_default_sigint)
+    return subprocess.Popen(cmd, stdout=log.open("wb"), stderr=subprocess.STDOUT, env=env, start_new_session=True)
+
+
+# `python -m usdmat` with the SIGINT handler a terminal's Ctrl-C meets. A non-interactive shell starts background
+# jobs with SIGINT ignored (POSIX), an ignored signal stays ignored through exec, and Python then never raises
+# KeyboardInterrupt: the cause of this test's earlier "flaky under load" failures (exit 0 instead of 130).
+_USDMAT_WITH_SIGINT = ("import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+                       "sys.argv[0] = 'usdmat'; runpy.run_module('usdmat', run_name='__main__')")
 
 
 def _stop(proc: subprocess.Popen) -> None:
@@ -510,7 +509,7 @@ def test_ctrl_c_cancels_cleanly_and_a_rerun_resumes(tmp_path, mixed_inputs, mode
     lib = tmp_path / "lib"
     inputs = [str(mixed_inputs / "denim.png"), str(mixed_inputs / "sub" / "felt.png"),
               str(_scan(tmp_path / "silk.png", 3))]
-    cmd = [sys.executable, "-m", "usdmat", "batch", *inputs, "-o", str(lib), "--workers", "1",
+    cmd = [sys.executable, "-c", _USDMAT_WITH_SIGINT, "batch", *inputs, "-o", str(lib), "--workers", "1",
            "--models", str(models_dir), "--quiet"]
     # 4 s per task: wide enough that on a loaded CI machine the later scans cannot all finish before SIGINT lands.
     proc = _start(cmd, tmp_path / "batch.log", env=_env({library.TASK_DELAY_ENV: "4"}))

@@ -64,6 +64,8 @@ class ModelInfo:
     ppi_range : (lo, hi) float, the resolutions the model was trained on
     size_multiple : int, H and W of every input must be multiples of it
     receptive_field : int, pixels (full width)
+    tile_halo : int or None, the context per tile side measured at export (``usdmat.tile_halo``, see
+        `usdmat.inference.halo`); None: half the receptive field (exact tiling)
     outputs : tuple of str
     trained : dict, the training record (steps, seed, config, wall seconds) when the file carries one
     """
@@ -82,6 +84,7 @@ class ModelInfo:
     receptive_field: int
     outputs: tuple
     trained: dict = field(default_factory=dict)
+    tile_halo: int | None = None
 
     def to_json(self) -> dict:
         """A JSON-serialisable record for report.json and provenance."""
@@ -92,7 +95,8 @@ class ModelInfo:
             "output_mean": None if self.output_mean is None else list(self.output_mean),
             "output_std": None if self.output_std is None else list(self.output_std),
             "ppi_range": list(self.ppi_range), "size_multiple": self.size_multiple,
-            "receptive_field": self.receptive_field, "outputs": list(self.outputs), "trained": dict(self.trained),
+            "receptive_field": self.receptive_field, "tile_halo": self.tile_halo, "outputs": list(self.outputs),
+            "trained": dict(self.trained),
         }
 
 
@@ -229,7 +233,11 @@ def _check_metadata(kind: str, custom: dict, path: Path) -> dict:
         "receptive_field": _positive_int(meta, "receptive_field", path),
         "outputs": tuple(expected),
         "trained": trained,
+        "tile_halo": _positive_int(meta, "tile_halo", path) if "tile_halo" in meta else None,
     }
+    if out["tile_halo"] is not None and out["tile_halo"] > -(-out["receptive_field"] // 2):
+        raise ModelError(f"{path}: metadata {_PREFIX}tile_halo {out['tile_halo']} exceeds half the receptive field "
+                         f"({out['receptive_field']} px): it can only be smaller")
     return out
 
 

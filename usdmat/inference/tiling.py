@@ -270,7 +270,8 @@ def infer(model, image: np.ndarray, *, tile: int | None = None, blend: int = DEF
           halo: int | None = None, progress=None, encode=None) -> dict[str, np.ndarray]:
     """Tiled inference of a checked `usdmat.inference.registry.Model` on a standardised (H, W, 3) image.
 
-    The halo, size multiple and output channels come from the model's metadata. After the last tile the model's
+    The halo (the measured ``usdmat.tile_halo`` when the model has one, else half its receptive field), size
+    multiple and output channels come from the model's metadata. After the last tile the model's
     memory arena is released (`Model.run(release_memory=True)`), so it is held only during the pass.
 
     Parameters
@@ -284,6 +285,8 @@ def infer(model, image: np.ndarray, *, tile: int | None = None, blend: int = DEF
     {output name: (H, W, Ck) float32}
     """
     info = model.info
+    if halo is None:
+        halo = getattr(info, "tile_halo", None)  # measured at export; None: half the receptive field
     plan = plan_tiles(image.shape[:2], receptive_field=info.receptive_field, multiple=info.size_multiple,
                       tile=tile or DEFAULT_TILE, blend=blend, halo=halo)
     done = [0]

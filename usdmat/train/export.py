@@ -21,7 +21,7 @@ from torch import nn
 from usdmat.errors import ModelError
 from usdmat.train.networks import SVBSDF_OUTPUTS, receptive_field
 
-__all__ = ["CONTRACT_KEYS", "OUTPUTS", "export_onnx", "model_metadata", "parity_check"]
+__all__ = ["CONTRACT_KEYS", "OUTPUTS", "export_onnx", "model_metadata", "parity_check", "stamp_tile_halo"]
 
 OUTPUTS = {"delight": ("residual",), "svbsdf": SVBSDF_OUTPUTS}
 CONTRACT_KEYS = ("usdmat.model", "usdmat.version", "usdmat.input_encoding", "usdmat.input_mean", "usdmat.input_std",
@@ -142,3 +142,27 @@ def parity_check(net: nn.Module, kind: str, path, *, size: tuple[int, int] | Non
 def measured_receptive_field(net: nn.Module) -> int:
     """Receptive field for the metadata, probing on an input comfortably larger than any model here."""
     return receptive_field(net, size=max(512, 2 ** getattr(net, "depth", 4) * 40))
+
+
+def stamp_tile_halo(kind: str, path, probes) -> dict:
+    """Measure the model's tile halo (`usdmat.inference.halo`) with onnxruntime and record it in the file as
+    ``usdmat.tile_halo``; returns the measurement. `probes`: sRGB (H, W, 3) images in [0, 1], >= 400 px a side."""
+    import onnx
+
+    from usdmat.inference import session
+    from usdmat.inference.halo import measure_tile_halo
+    from usdmat.inference.registry import load_model
+
+    path = Path(path)
+    result = measure_tile_halo(load_model(kind, path=path, threads=1), probes)
+    session.clear_cache()  # the file changes below: no session of the old bytes may be reused
+    model = onnx.load(str(path))
+    kept = [(p.key, p.value) for p in model.metadata_props if p.key != "usdmat.tile_halo"]
+    del model.metadata_props[:]
+    for key, value in kept + [("usdmat.tile_halo", str(result["halo"]))]:
+        entry = model.metadata_props.add()
+        entry.key, entry.value = key, value
+    tmp = path.with_name(f".{path.name}.tmp")
+    onnx.save(model, str(tmp))
+    os.replace(tmp, path)
+    return result

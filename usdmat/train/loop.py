@@ -30,7 +30,13 @@ from usdmat.train import losses as L
 from usdmat.train import shading
 from usdmat.train.config import TrainConfig
 from usdmat.train.data import Bank, BankSampler, channel_stats, load_or_build_bank
-from usdmat.train.export import export_onnx, measured_receptive_field, model_metadata, parity_check
+from usdmat.train.export import (
+    export_onnx,
+    measured_receptive_field,
+    model_metadata,
+    parity_check,
+    stamp_tile_halo,
+)
 from usdmat.train.networks import (
     PatchDiscriminator,
     ResidualUNet,
@@ -331,8 +337,21 @@ class Trainer:
         diff = parity_check(net, kind, path)
         net.to(self.device)
         self.log(f"exported {path} (torch vs onnxruntime max |diff| = {diff:.2e})")
+        probes = self._halo_probes(kind)
+        halo = stamp_tile_halo(kind, path, probes) if probes else {"halo": None, "tried": {}, "max_abs_diff": 0.0}
+        self.log(f"tile halo {halo['halo']} px (max |tiled - untiled| {halo['max_abs_diff']:.1e}; tried "
+                 f"{ {k: float(f'{v:.1e}') for k, v in halo['tried'].items()} })")
         return {"path": str(path), "parity_max_abs_diff": diff, "receptive_field": int(meta["usdmat.receptive_field"]),
-                "size_multiple": net.size_multiple}
+                "size_multiple": net.size_multiple, "tile_halo": halo}
+
+    def _halo_probes(self, kind: str) -> list:
+        """2x2 mosaics of validation inputs (sRGB [0, 1]): probes large enough to put tile seams through."""
+        images = self.val_bank.arrays["directional" if kind == "delight" else "diffuse"]
+        probes = []
+        for i in range(0, min(len(images), 8) - 3, 4):
+            t = [images[j].astype(np.float32) / 65535.0 for j in range(i, i + 4)]
+            probes.append(np.concatenate([np.concatenate(t[:2], 1), np.concatenate(t[2:], 1)], 0))
+        return probes
 
 
 class DelightTrainer(Trainer):
