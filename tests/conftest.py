@@ -25,3 +25,16 @@ def assert_close(actual, expected, kind: str = "float32", msg: str = "") -> None
 @pytest.fixture
 def rng():
     return np.random.default_rng(1234)
+
+
+HEAVY_MODULES = ("torch", "dask", "distributed", "onnxruntime", "pxr", "OpenImageIO", "MaterialX")
+
+
+def heavy_modules_loaded_by(statement: str) -> list[str]:
+    """The HEAVY_MODULES a fresh interpreter has imported after running `statement` (Python source)."""
+    import subprocess
+    import sys
+
+    code = f"import sys; {statement}; print(','.join(m for m in {HEAVY_MODULES!r} if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    return [m for m in out.split(",") if m]

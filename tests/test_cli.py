@@ -1,9 +1,7 @@
 """The `usdmat` shell: every registered command imports light, shows an example, and maps errors to exit codes."""
 
-import subprocess
-import sys
-
 import pytest
+from conftest import heavy_modules_loaded_by
 
 from usdmat import cli
 from usdmat.errors import EXIT_CODES, InputError
@@ -19,13 +17,7 @@ def test_every_command_has_help_with_an_example(capsys):
 
 
 def test_building_the_parser_imports_no_heavy_module():
-    code = (
-        "import sys; from usdmat import cli; cli.build_parser(); "
-        "heavy = [m for m in ('torch', 'dask', 'distributed', 'onnxruntime', 'pxr', 'OpenImageIO', 'MaterialX') "
-        "if m in sys.modules]; print(','.join(heavy))"
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
-    assert out == ""
+    assert heavy_modules_loaded_by("from usdmat import cli; cli.build_parser()") == []
 
 
 def test_user_errors_become_a_message_and_an_exit_code(monkeypatch, capsys):

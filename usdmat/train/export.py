@@ -89,7 +89,6 @@ def export_onnx(net: nn.Module, kind: str, path, *, metadata: dict[str, str], tr
     h, w = torch.export.Dim("h", min=1, max=1024), torch.export.Dim("w", min=1, max=1024)
     dynamic = {"image": {0: torch.export.Dim("batch", min=1, max=1024), 2: multiple * h, 3: multiple * w}}
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
     # The exporter logs a warning per missing torchvision op and a deprecation from torch.export internals;
     # neither concerns these models, and they would bury the training summary.
     quiet = logging.getLogger("torch.onnx")
@@ -103,14 +102,22 @@ def export_onnx(net: nn.Module, kind: str, path, *, metadata: dict[str, str], tr
     finally:
         quiet.setLevel(level)
     model = program.model_proto
+    onnx.checker.check_model(model)
+    _save_with_metadata(model, metadata, path)
+    return path
+
+
+def _save_with_metadata(model, metadata: dict[str, str], path: Path) -> None:
+    """Replace the model's metadata_props with `metadata` and write it to `path` atomically (temp file + rename)."""
+    import onnx
+
     del model.metadata_props[:]
     for key, value in metadata.items():
         entry = model.metadata_props.add()
         entry.key, entry.value = key, value
-    onnx.checker.check_model(model)
+    tmp = path.with_name(f".{path.name}.tmp")
     onnx.save(model, str(tmp))
     os.replace(tmp, path)
-    return path
 
 
 def parity_check(net: nn.Module, kind: str, path, *, size: tuple[int, int] | None = None, seed: int = 0) -> float:
@@ -157,12 +164,6 @@ def stamp_tile_halo(kind: str, path, probes) -> dict:
     result = measure_tile_halo(load_model(kind, path=path, threads=1), probes)
     session.clear_cache()  # the file changes below: no session of the old bytes may be reused
     model = onnx.load(str(path))
-    kept = [(p.key, p.value) for p in model.metadata_props if p.key != "usdmat.tile_halo"]
-    del model.metadata_props[:]
-    for key, value in kept + [("usdmat.tile_halo", str(result["halo"]))]:
-        entry = model.metadata_props.add()
-        entry.key, entry.value = key, value
-    tmp = path.with_name(f".{path.name}.tmp")
-    onnx.save(model, str(tmp))
-    os.replace(tmp, path)
+    metadata = {p.key: p.value for p in model.metadata_props} | {"usdmat.tile_halo": str(result["halo"])}
+    _save_with_metadata(model, metadata, path)
     return result
