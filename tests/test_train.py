@@ -24,10 +24,13 @@ from usdmat.train import shading
 from usdmat.train.config import config_from_dict, load_config
 from usdmat.train.data import Bank, BankSampler, channel_stats
 from usdmat.train.networks import (
+    LEAKY_RELU_GAIN,
     SVBSDF_OUTPUTS,
+    AttentionGate,
     PatchDiscriminator,
     ResidualUNet,
     SvbsdfNet,
+    UNetDecoder,
     conv_flops_per_pixel,
     count_parameters,
     receptive_field,
@@ -112,15 +115,56 @@ def test_svbsdf_heads_shapes_and_ranges():
     assert out["opacity_logit"].shape == (2, 1, 32, 48)
 
 
+def test_channel_gates_and_width_multiple():
+    """gate="channel" gives each skip channel its own map; channel_multiple rounds every decoder and gate width."""
+    torch.manual_seed(0)
+    gate = AttentionGate(16, 16, per_channel=True, multiple=16)
+    assert gate.w_x.out_channels == 16 and gate.psi.out_channels == 16
+    skip, up = torch.randn(1, 16, 8, 8), torch.randn(1, 16, 8, 8)
+    with torch.no_grad():
+        alpha = torch.sigmoid(gate.psi(torch.relu(gate.w_x(skip) + gate.w_g(up))))
+        assert_close(gate(skip, up), skip * alpha, "float32")
+    assert float(alpha.std(dim=1).mean()) > 0  # the maps differ between channels
+    assert AttentionGate(16, 16).psi.out_channels == 1  # the default stays Oktay's single map
+
+    net = SvbsdfNet(base=16, depth=3, max_width=64, decoder_scale=0.25, gate="channel", channel_multiple=16)
+    convs = [m for d in net.decoders.values() for m in d.modules() if isinstance(m, torch.nn.Conv2d)]
+    widths = {m.out_channels for m in convs if m.kernel_size == (3, 3)}
+    assert widths == {16}  # 4, 8, 16 and 16 rounded up
+    assert all(m.psi.out_channels == m.w_x.in_channels for d in net.decoders.values() for m in d.gates)
+    with torch.no_grad():
+        out = net(torch.randn(1, 3, 32, 40))
+    assert out["normal_xy"].shape == (1, 2, 32, 40) and out["opacity_logit"].shape == (1, 1, 32, 40)
+    with pytest.raises(ValueError, match="gate"):
+        UNetDecoder([8, 16], 3, "none", True, gate="global")
+
+
 def test_discriminator_patch_output():
     d = PatchDiscriminator(3, 8)
     assert d(torch.zeros(2, 3, 64, 64)).shape == (2, 1, 7, 7)
 
 
 def test_orthogonal_init():
-    net = ResidualUNet(base=4, depth=2, max_width=8)
+    net = ResidualUNet(base=4, depth=2, max_width=8, init_gain=1.0)
     w = net.encoder.stem[0].weight.flatten(1)  # (4, 27): rows orthonormal
     assert_close((w @ w.T).detach(), torch.eye(4), "float32")
+    w = ResidualUNet(base=4, depth=2, max_width=8).encoder.stem[0].weight.flatten(1)  # default: the LeakyReLU gain
+    assert_close((w @ w.T).detach(), torch.eye(4) * LEAKY_RELU_GAIN**2, "float32")
+
+
+def test_leaky_relu_gain_keeps_deep_features_alive():
+    """With gain 1 the un-normalised encoder's features fade level by level; with the LeakyReLU gain they do not."""
+    x = torch.randn(2, 3, 64, 64)
+
+    def level_std(gain: float) -> list[float]:
+        torch.manual_seed(0)
+        net = ResidualUNet(base=16, depth=4, max_width=64, attention=False, init_gain=gain)
+        with torch.no_grad():
+            return [float(f.std()) for f in net.encoder(x)]
+
+    faded, kept = level_std(1.0), level_std(LEAKY_RELU_GAIN)
+    assert faded[-1] < 0.1 * faded[0]  # measured 0.42 -> 0.05 at depth 4 (before the bottleneck attention)
+    assert kept[-1] > 0.5 * kept[0]
 
 
 def test_receptive_field_of_known_stacks():
@@ -335,6 +379,8 @@ def test_bank_key_follows_the_generator_version(monkeypatch):
     ({"train": {"crop": 30}}, "multiple"),
     ({"model": {"residual": False, "identity_init": True}}, "identity_init"),
     ({"model": {"norm": "batch"}}, "norm"),
+    ({"model": {"gate": "global"}}, "gate"),
+    ({"model": {"channel_multiple": 0}}, "channel_multiple"),
     ({"data": {"source": "disk"}}, "path"),
     ({"loss": {"clean": 1.0}}, "clean_fraction"),
 ])

@@ -95,6 +95,9 @@ class ModelSection:
     residual: bool = True
     identity_init: bool = True
     decoder_scale: float = 0.5
+    gate: str = "spatial"          # attention gates: "spatial" (one map, Oktay et al.) or "channel" (a map per channel)
+    channel_multiple: int = 1      # decoder / gate widths rounded up to this (16 suits onnxruntime on AVX-512)
+    init_gain: float = 1.3867504905630728  # orthogonal init gain; LeakyReLU(0.2)'s keeps activations alive
     disc_width: int = 32
     version: str = "0.1.0"
 
@@ -233,6 +236,9 @@ def _revalidate(cfg: TrainConfig) -> TrainConfig:
            "[model] needs depth >= 1, base_width >= 4 and max_width >= base_width")
     _check(m.norm in ("none", "group"), f"[model] norm must be 'none' or 'group', got {m.norm!r}")
     _check(0 < m.decoder_scale <= 1, "[model] decoder_scale must lie in (0, 1]")
+    _check(m.gate in ("spatial", "channel"), f"[model] gate must be 'spatial' or 'channel', got {m.gate!r}")
+    _check(1 <= m.channel_multiple <= 64, "[model] channel_multiple must lie in 1-64")
+    _check(0 < m.init_gain <= 4, "[model] init_gain must lie in (0, 4]")
     _check(not (m.identity_init and not m.residual),
            "[model] identity_init = true needs residual = true (a direct model has no residual head to zero)")
     multiple = 2**m.depth

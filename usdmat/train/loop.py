@@ -379,7 +379,8 @@ class DelightTrainer(Trainer):
     def build(self) -> None:
         m, t, w = self.cfg.model, self.cfg.train, self.cfg.loss
         kw = {"base": m.base_width, "depth": m.depth, "max_width": m.max_width, "norm": m.norm,
-              "attention": m.attention, "residual": m.residual, "identity_init": m.identity_init}
+              "attention": m.attention, "residual": m.residual, "identity_init": m.identity_init,
+              "gate": m.gate, "channel_multiple": m.channel_multiple, "init_gain": m.init_gain}
         id_d = self._identity("directional", "diffuse") if m.identity_init else ((0.0,) * 3, (0.0,) * 3)
         id_r = self._identity("diffuse", "directional") if m.identity_init else ((0.0,) * 3, (0.0,) * 3)
         self.models["M_D"] = ResidualUNet(**kw, identity_scale=id_d[0], identity_shift=id_d[1]).to(self.device)
@@ -388,8 +389,8 @@ class DelightTrainer(Trainer):
         self.optims["G"] = self._optimizer(gen, t.lr)
         self.scheds["G"] = self._scheduler(self.optims["G"])
         if w.adv > 0:
-            self.models["D_D"] = PatchDiscriminator(3, m.disc_width).to(self.device)
-            self.models["D_L"] = PatchDiscriminator(3, m.disc_width).to(self.device)
+            self.models["D_D"] = PatchDiscriminator(3, m.disc_width, init_gain=m.init_gain).to(self.device)
+            self.models["D_L"] = PatchDiscriminator(3, m.disc_width, init_gain=m.init_gain).to(self.device)
             disc = list(self.models["D_D"].parameters()) + list(self.models["D_L"].parameters())
             self.optims["D"] = self._optimizer(disc, t.disc_lr)
             self.scheds["D"] = self._scheduler(self.optims["D"])
@@ -501,12 +502,12 @@ class SvbsdfTrainer(Trainer):
     def build(self) -> None:
         m, t, w = self.cfg.model, self.cfg.train, self.cfg.loss
         self.models["M_BSDF"] = SvbsdfNet(m.base_width, m.depth, m.max_width, m.norm, m.attention,
-                                          m.decoder_scale).to(self.device)
+                                          m.decoder_scale, m.gate, m.channel_multiple, m.init_gain).to(self.device)
         self.optims["G"] = self._optimizer(self.models["M_BSDF"].parameters(), t.lr)
         self.scheds["G"] = self._scheduler(self.optims["G"])
         if w.adv > 0:
             # conditional: the image and the maps together (3 + normal 3 + R, S, T 3 + opacity 1)
-            self.models["D"] = PatchDiscriminator(10, m.disc_width).to(self.device)
+            self.models["D"] = PatchDiscriminator(10, m.disc_width, init_gain=m.init_gain).to(self.device)
             self.optims["D"] = self._optimizer(self.models["D"].parameters(), t.disc_lr)
             self.scheds["D"] = self._scheduler(self.optims["D"])
         self.weights = L.SvbsdfWeights(normal=w.normal, roughness=w.roughness, specular=w.specular,

@@ -11,7 +11,16 @@ Design choices that differ from a textbook U-Net, and why:
   al. 2018), but its channel gate is computed from a local k×k average instead of a global one, for the same
   tiling reason; the receptive field stays finite and is reported in the model metadata.
 - **Attention gates** (Oktay et al. 2018) weight every skip connection by a map computed from the skip and the
-  decoder feature coming up from below.
+  decoder feature coming up from below. `gate="spatial"` is Oktay's one-channel map; `gate="channel"` gives every
+  skip channel its own map. onnxruntime's CPU kernels work on channels in blocks of 8 or 16 (NCHWc), and a
+  one-channel map broadcast over the skip forces a layout reorder at every gate (17% of an M_BSDF tile measured);
+  per-channel maps keep the gate inside the blocked layout.
+- **Orthogonal initialisation with the LeakyReLU gain** (`init_gain`, default √(2 / (1 + 0.2²)) ≈ 1.387). With
+  gain 1 every conv + LeakyReLU(0.2) pair halves the signal's variance; without normalisation layers the feature
+  standard deviation of a unit-variance input fell from 0.42 at full resolution to 0.006 at the bottleneck (depth 4),
+  so the deep levels started silent. With the gain it stays 0.6-0.8 down to the bottleneck's attention.
+- **`channel_multiple`** rounds decoder and gate widths up to a multiple (16 on AVX-512). A 6-channel layer costs
+  about what a 16-channel one does there, so thin decoders waste most of their time (bench/convert.py).
 - **Identity-at-init residuals** ("do no harm", issue 8). With `identity_init`, the last convolution of the residual
   head starts at zero and a fixed per-channel affine term maps the input-set standardisation onto the output-set
   one, so an untrained M_D returns its input unchanged *in image space*. Training then has to earn every change.
@@ -24,6 +33,8 @@ from torch import nn
 from torch.nn import functional as F
 
 __all__ = [
+    "GATES",
+    "LEAKY_RELU_GAIN",
     "SVBSDF_OUTPUTS",
     "AttentionGate",
     "LocalCBAM",
@@ -41,6 +52,9 @@ __all__ = [
 SVBSDF_OUTPUTS = ("normal_xy", "roughness", "specular", "transmittance", "opacity_logit")
 _SVBSDF_CHANNELS = {"normal_xy": 2, "roughness": 1, "specular": 1, "transmittance": 1, "opacity_logit": 1}
 _NORMS = ("none", "group")
+#: orthogonal-init gain that keeps a conv + LeakyReLU(0.2) stack's activation variance (He et al. 2015)
+LEAKY_RELU_GAIN = (2.0 / (1.0 + 0.2**2)) ** 0.5
+GATES = ("spatial", "channel")
 
 
 def _norm(kind: str, channels: int) -> nn.Module:
@@ -63,20 +77,26 @@ class ConvBlock(nn.Sequential):
         )
 
 
+def _round_up(n: int, multiple: int) -> int:
+    return -(-n // multiple) * multiple
+
+
 class AttentionGate(nn.Module):
     """Additive attention gate on a skip connection: skip · σ(ψ(ReLU(W_x skip + W_g gate))).
 
     Parameters
     ----------
     c_skip, c_gate : channels of the skip feature and of the (already upsampled) decoder feature
+    per_channel : ψ gives one map per skip channel instead of one map for all (see the module docstring)
+    multiple : the inner width is rounded up to this
     """
 
-    def __init__(self, c_skip: int, c_gate: int) -> None:
+    def __init__(self, c_skip: int, c_gate: int, per_channel: bool = False, multiple: int = 1) -> None:
         super().__init__()
-        inter = max(c_skip // 2, 4)
+        inter = _round_up(max(c_skip // 2, 4), multiple)
         self.w_x = nn.Conv2d(c_skip, inter, 1, bias=False)
         self.w_g = nn.Conv2d(c_gate, inter, 1)
-        self.psi = nn.Conv2d(inter, 1, 1)
+        self.psi = nn.Conv2d(inter, c_skip if per_channel else 1, 1)
 
     def forward(self, skip: torch.Tensor, gate: torch.Tensor) -> torch.Tensor:
         alpha = torch.sigmoid(self.psi(F.relu(self.w_x(skip) + self.w_g(gate))))
@@ -130,19 +150,24 @@ class UNetEncoder(nn.Module):
 class UNetDecoder(nn.Module):
     """Decoder: bilinear ×2 upsampling, 3×3 conv, attention-gated skip, conv block; ends in a 1×1 head.
 
-    `widths` are the encoder's; `scale` thins the decoder (M_BSDF runs five of them).
+    `widths` are the encoder's; `scale` thins the decoder (M_BSDF runs five of them); `gate` and `multiple` as in
+    `AttentionGate` (decoder widths are rounded up to `multiple` too).
     """
 
-    def __init__(self, widths: list[int], c_out: int, norm: str, gates: bool, scale: float = 1.0) -> None:
+    def __init__(self, widths: list[int], c_out: int, norm: str, gates: bool, scale: float = 1.0,
+                 gate: str = "spatial", multiple: int = 1) -> None:
         super().__init__()
-        dec = [max(round(w * scale), 4) for w in widths]
+        if gate not in GATES:
+            raise ValueError(f"gate must be one of {GATES}, got {gate!r}")
+        dec = [_round_up(max(round(w * scale), 4), multiple) for w in widths]
         self.up = nn.ModuleList()
         self.gates = nn.ModuleList()
         self.blocks = nn.ModuleList()
         c_below = widths[-1]
         for level in range(len(widths) - 2, -1, -1):
             self.up.append(nn.Sequential(nn.Conv2d(c_below, dec[level], 3, padding=1), nn.LeakyReLU(0.2)))
-            self.gates.append(AttentionGate(widths[level], dec[level]) if gates else nn.Identity())
+            self.gates.append(AttentionGate(widths[level], dec[level], gate == "channel", multiple) if gates
+                              else nn.Identity())
             self.blocks.append(ConvBlock(dec[level] + widths[level], dec[level], norm))
             c_below = dec[level]
         self.head = nn.Conv2d(dec[0], c_out, 1)
@@ -171,6 +196,8 @@ class ResidualUNet(nn.Module):
     identity_scale, identity_shift : (3,) per-channel affine that maps the input-set standardisation onto the
         output-set one; added to the residual so that a zero head means "image unchanged".
     identity_init : zero the last convolution (with the affine term, the untrained model is the identity).
+    gate, channel_multiple : attention-gate kind and width rounding (see the module docstring)
+    init_gain : gain of the orthogonal initialisation (see the module docstring)
 
     Forward: x (N, 3, H, W) standardised with the input-set statistics, H and W multiples of 2**depth →
     residual (N, 3, H, W) such that output_standardised = x + residual.
@@ -187,6 +214,9 @@ class ResidualUNet(nn.Module):
         identity_scale=(0.0, 0.0, 0.0),
         identity_shift=(0.0, 0.0, 0.0),
         identity_init: bool = False,
+        gate: str = "spatial",
+        channel_multiple: int = 1,
+        init_gain: float = LEAKY_RELU_GAIN,
     ) -> None:
         super().__init__()
         if norm not in _NORMS:
@@ -194,10 +224,11 @@ class ResidualUNet(nn.Module):
         self.depth = depth
         self.residual = residual
         self.encoder = UNetEncoder(3, base, depth, max_width, norm, attention)
-        self.decoder = UNetDecoder(self.encoder.widths, 3, norm, gates=attention)
+        self.decoder = UNetDecoder(self.encoder.widths, 3, norm, gates=attention, gate=gate,
+                                   multiple=channel_multiple)
         self.register_buffer("identity_scale", torch.tensor(identity_scale, dtype=torch.float32).view(1, 3, 1, 1))
         self.register_buffer("identity_shift", torch.tensor(identity_shift, dtype=torch.float32).view(1, 3, 1, 1))
-        orthogonal_init(self)
+        orthogonal_init(self, init_gain)
         if identity_init:
             nn.init.zeros_(self.decoder.head.weight)
             nn.init.zeros_(self.decoder.head.bias)
@@ -219,6 +250,7 @@ class SvbsdfNet(nn.Module):
     Forward: x (N, 3, H, W), the delit image standardised → dict of the five `SVBSDF_OUTPUTS`:
     normal_xy (N, 2, H, W) tanh in [-1, 1]; roughness, specular, transmittance (N, 1, H, W) sigmoid in [0, 1];
     opacity_logit (N, 1, H, W) unbounded (sigmoid > 0.5 means opaque).
+    `decoder_scale` thins the five decoders; `gate`, `channel_multiple` and `init_gain` as in `ResidualUNet`.
     """
 
     def __init__(
@@ -229,6 +261,9 @@ class SvbsdfNet(nn.Module):
         norm: str = "none",
         attention: bool = True,
         decoder_scale: float = 0.5,
+        gate: str = "spatial",
+        channel_multiple: int = 1,
+        init_gain: float = LEAKY_RELU_GAIN,
     ) -> None:
         super().__init__()
         if norm not in _NORMS:
@@ -237,7 +272,8 @@ class SvbsdfNet(nn.Module):
         self.encoder = UNetEncoder(3, base, depth, max_width, norm, attention)
         self.decoders = nn.ModuleDict(
             {
-                name: UNetDecoder(self.encoder.widths, ch, norm, gates=attention, scale=decoder_scale)
+                name: UNetDecoder(self.encoder.widths, ch, norm, gates=attention, scale=decoder_scale, gate=gate,
+                                  multiple=channel_multiple)
                 for name, ch in _SVBSDF_CHANNELS.items()
             }
         )
@@ -266,7 +302,7 @@ class PatchDiscriminator(nn.Module):
     raw scores (N, 1, H/8 - 1, W/8 - 1) for the least-squares GAN loss.
     """
 
-    def __init__(self, c_in: int = 3, base: int = 32, norm: str = "group") -> None:
+    def __init__(self, c_in: int = 3, base: int = 32, norm: str = "group", init_gain: float = LEAKY_RELU_GAIN) -> None:
         super().__init__()
         self.net = nn.Sequential(
             nn.Conv2d(c_in, base, 4, stride=2, padding=1),
@@ -279,14 +315,14 @@ class PatchDiscriminator(nn.Module):
             nn.LeakyReLU(0.2),
             nn.Conv2d(base * 4, 1, 4, padding=1),
         )
-        orthogonal_init(self)
+        orthogonal_init(self, init_gain)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.net(x)
 
 
 def orthogonal_init(module: nn.Module, gain: float = 1.0) -> None:
-    """Orthogonal weights and zero biases for every convolution (the paper: Hu et al. 2020)."""
+    """Orthogonal weights (scaled by `gain`) and zero biases for every convolution (the paper: Hu et al. 2020)."""
     for m in module.modules():
         if isinstance(m, nn.Conv2d):
             nn.init.orthogonal_(m.weight, gain=gain)
