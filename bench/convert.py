@@ -294,7 +294,7 @@ def main(argv=None) -> int:
 
     from usdmat.inference.delight import coarse_factor_for
     from usdmat.inference.registry import load_model
-    from usdmat.inference.tiling import DEFAULT_TILE, plan_tiles
+    from usdmat.inference.tiling import plan_for_model
 
     with tempfile.TemporaryDirectory(prefix="usdmat-bench-") as tmp_name:
         tmp = Path(tmp_name)
@@ -337,7 +337,6 @@ def main(argv=None) -> int:
         print(f"peak RSS: {peak_gb:.2f} GB; throughput {mp / res['wall']:.3f} MP/s end to end")
 
         # FLOPs per pass, with the same tile plans the conversion used
-        tile = args.tile or DEFAULT_TILE
         shape = (args.size, args.size)
         total_flops, passes = 0.0, []
         for kind in ("delight", "svbsdf"):
@@ -348,8 +347,7 @@ def main(argv=None) -> int:
                 if factor > 1:
                     plans.append((f"coarse 1/{factor}", (-(-shape[0] // factor), -(-shape[1] // factor))))
             for label, pshape in plans:
-                plan = plan_tiles(pshape, receptive_field=info.receptive_field, multiple=info.size_multiple,
-                                  tile=tile, halo=info.tile_halo)  # the layout `infer` uses
+                plan = plan_for_model(pshape, info, tile=args.tile)  # the layout `infer` uses
                 flops = 2.0 * conv_macs(Path(info.path), plan.tile_shape) * plan.count
                 total_flops += flops
                 passes.append((kind, label, plan, flops))

@@ -213,3 +213,23 @@ def test_wrong_output_shape_is_a_model_error(rng):
 
     with pytest.raises(ModelError, match="residual"):
         run_tiled(shrinking, img, {"residual": 3}, plan)
+
+
+def test_default_plan_runs_a_small_image_as_one_tile():
+    """With the default tile, an image that fits in one tile of <= SINGLE_TILE_MAX_PIXELS is not split."""
+    from types import SimpleNamespace
+
+    from usdmat.inference.tiling import DEFAULT_TILE, SINGLE_TILE_MAX_PIXELS, plan_for_model
+
+    info = SimpleNamespace(receptive_field=399, size_multiple=16, tile_halo=96)
+    small = plan_for_model((1024, 1024), info)
+    assert small.count == 1 and small.tile_shape == (1216, 1216)  # 96 + 1024 + 96
+    assert plan_for_model((1024, 1024), info, tile=1024).count == 4  # an explicit tile is a hard limit
+    wide = plan_for_model((1024, 1400), info)  # 1216 x 1600 padded
+    assert wide.count == 1 and wide.rows.tile * wide.cols.tile <= SINGLE_TILE_MAX_PIXELS
+    big = plan_for_model((4724, 4724), info)
+    assert big == plan_tiles((4724, 4724), receptive_field=399, multiple=16, tile=DEFAULT_TILE, halo=96)
+    over = plan_for_model((1400, 1400), info)  # 1600² padded > 2 x 1024²
+    assert over.count > 1 and max(over.tile_shape) <= DEFAULT_TILE
+    exact = plan_for_model((1024, 1024), SimpleNamespace(receptive_field=399, size_multiple=16, tile_halo=None))
+    assert exact.count == 1 and exact.rows.halo == 200  # no measured halo: half the receptive field

@@ -152,7 +152,8 @@ def convert(path_or_scan, out_dir, *, name=None, ppi=None, illumination="auto", 
     coarse : bool
         Run delighting's multi-scale coarse pass (`usdmat.inference.delight`).
     tile : int or None
-        Inference tile edge in pixels (memory vs. overlap overhead); default `usdmat.inference.tiling.DEFAULT_TILE`.
+        Inference tile edge in pixels (memory vs. overlap overhead); None: `usdmat.inference.tiling.DEFAULT_TILE`,
+        or one tile for an image that fits in `SINGLE_TILE_MAX_PIXELS` (`plan_for_model`).
 
     Returns
     -------

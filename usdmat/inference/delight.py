@@ -160,7 +160,7 @@ def delight(scan, *, model=None, models_dir=None, threads: int | None = None, pr
     scan : usdmat.capture.scan.Scan
     model : a loaded `usdmat.inference.registry.Model` of kind "delight" (else loaded from `models_dir`)
     models_dir, threads, providers : see `usdmat.inference.registry.load_model`
-    tile : tile edge in pixels (default `usdmat.inference.tiling.DEFAULT_TILE`)
+    tile : tile edge in pixels (None: `usdmat.inference.tiling.DEFAULT_TILE`, one tile for a small image)
     coarse : run the multi-scale coarse pass (see the module docstring)
     coarse_factor : integer down-sampling of the coarse pass; None chooses it from the PPI range
     coarse_gain : weight of the coarse correction (1: replace the low band; 0: same as `coarse=False`)

@@ -68,7 +68,7 @@ def estimate_svbsdf(delit, *, model=None, models_dir=None, threads: int | None =
     delit : usdmat.inference.delight.DelitScan
     model : a loaded `usdmat.inference.registry.Model` of kind "svbsdf" (else loaded from `models_dir`)
     models_dir, threads, providers : see `usdmat.inference.registry.load_model`
-    tile : tile edge in pixels (default `usdmat.inference.tiling.DEFAULT_TILE`)
+    tile : tile edge in pixels (None: `usdmat.inference.tiling.DEFAULT_TILE`, one tile for a small image)
     progress : callable(stage: str, done: int, total: int), called per tile with stage "svbsdf"
     metadata : extra entries for `Svbsdf.metadata`
 

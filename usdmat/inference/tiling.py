@@ -31,10 +31,12 @@ from usdmat.errors import InputError, ModelError
 __all__ = [
     "DEFAULT_BLEND",
     "DEFAULT_TILE",
+    "SINGLE_TILE_MAX_PIXELS",
     "AxisPlan",
     "TilePlan",
     "extract_tile",
     "infer",
+    "plan_for_model",
     "plan_tiles",
     "reflect_indices",
     "run_tiled",
@@ -44,6 +46,10 @@ __all__ = [
 DEFAULT_TILE = 1024
 #: minimum width of the cosine cross-fade between neighbouring tiles, pixels
 DEFAULT_BLEND = 32
+#: with the default tile, an image whose single padded tile has at most this many pixels runs as one tile: splitting
+#: a small image multiplies the halo work (1024², halo 96: 1.98x the pixels in four tiles, 1.41x in one), and a small
+#: image's own buffers leave room for the larger tile (twice the default tile's area)
+SINGLE_TILE_MAX_PIXELS = 2 * DEFAULT_TILE**2
 
 
 def _round_up(value: int, multiple: int) -> int:
@@ -188,6 +194,27 @@ def plan_tiles(shape, *, receptive_field: int, multiple: int = 1, tile: int = DE
     return TilePlan(_plan_axis(h_img, tile, halo, multiple, blend), _plan_axis(w_img, tile, halo, multiple, blend))
 
 
+def plan_for_model(shape, info, *, tile: int | None = None, blend: int = DEFAULT_BLEND,
+                   halo: int | None = None) -> TilePlan:
+    """The plan `infer` runs for a model with metadata `info` on an image of `shape` (H, W).
+
+    The halo is the measured ``usdmat.tile_halo`` when the model has one (else half the receptive field) unless
+    `halo` is given. An explicit `tile` is a hard limit; with the default (None), an image that fits in one tile of at
+    most `SINGLE_TILE_MAX_PIXELS` runs as that one tile, larger images in `DEFAULT_TILE` tiles.
+    """
+    if halo is None:
+        halo = getattr(info, "tile_halo", None)  # measured at export; None: half the receptive field
+    kwargs = {"receptive_field": info.receptive_field, "multiple": info.size_multiple, "blend": blend, "halo": halo}
+    plan = plan_tiles(shape, tile=tile or DEFAULT_TILE, **kwargs)
+    if tile is None and plan.count > 1:
+        h = plan.rows.halo
+        edge = max(_round_up(h, info.size_multiple) + int(n) + h for n in shape)
+        whole = plan_tiles(shape, tile=edge, **kwargs)
+        if whole.count == 1 and whole.rows.tile * whole.cols.tile <= SINGLE_TILE_MAX_PIXELS:
+            return whole
+    return plan
+
+
 def reflect_indices(indices: np.ndarray, length: int) -> np.ndarray:
     """Map any integer positions into [0, length) by repeated mirror reflection without repeating the edge pixel.
 
@@ -276,6 +303,7 @@ def infer(model, image: np.ndarray, *, tile: int | None = None, blend: int = DEF
 
     Parameters
     ----------
+    tile, blend, halo : see :func:`plan_for_model` (tile None: the default tile, one tile for a small image)
     encode : callable (1, C, th, tw) float32 -> (1, C, th, tw) float32, optional
         A per-pixel encoding applied to every tile before the network, so that `image` can be passed unencoded and
         no encoded full-size copy is made (per pixel, so encoding the reflected tile equals tiling the encoded image).
@@ -284,11 +312,7 @@ def infer(model, image: np.ndarray, *, tile: int | None = None, blend: int = DEF
     -------
     {output name: (H, W, Ck) float32}
     """
-    info = model.info
-    if halo is None:
-        halo = getattr(info, "tile_halo", None)  # measured at export; None: half the receptive field
-    plan = plan_tiles(image.shape[:2], receptive_field=info.receptive_field, multiple=info.size_multiple,
-                      tile=tile or DEFAULT_TILE, blend=blend, halo=halo)
+    plan = plan_for_model(image.shape[:2], model.info, tile=tile, blend=blend, halo=halo)
     done = [0]
 
     def run(batch):
