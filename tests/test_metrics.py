@@ -341,3 +341,10 @@ def test_svbsdf_table(rng):
     assert table["L_BSDF"] == pytest.approx(0.5 * table["L_BRDF"] + 0.5 * table["L_BTDF"])
     with pytest.raises(InputError, match="two Svbsdf"):
         metrics.svbsdf_table(gt, {})
+
+    # several estimates at once (the ground truth rendered once) give each one's own table, in order
+    many = metrics.svbsdf_tables(gt, {"same": gt, "pred": pred})
+    assert list(many) == ["same", "pred"]
+    assert many["same"] == same and many["pred"] == table
+    with pytest.raises(InputError, match="resample"):
+        metrics.svbsdf_tables(gt, {"small": _material(rng, 4, 4)})

@@ -20,7 +20,7 @@ from usdmat.metrics.render import (
     light_view_pairs,
     per_pixel_brdf_error,
 )
-from usdmat.metrics.tables import DELIGHTING_KEYS, SVBSDF_KEYS, delighting_table, svbsdf_table
+from usdmat.metrics.tables import DELIGHTING_KEYS, SVBSDF_KEYS, delighting_table, svbsdf_table, svbsdf_tables
 
 __all__ = [
     "DELIGHTING_KEYS",
@@ -43,4 +43,5 @@ __all__ = [
     "psnr",
     "ssim",
     "svbsdf_table",
+    "svbsdf_tables",
 ]

@@ -195,7 +195,20 @@ def per_pixel_brdf_error(gt: Svbsdf, pred: Svbsdf, *, pairs=None,
     -------
     (H, W) float64, >= 0
     """
-    _check_same_shape(gt, pred)
+    return per_pixel_brdf_errors(gt, [pred], pairs=pairs, max_elements=max_elements)[0]
+
+
+def per_pixel_brdf_errors(gt: Svbsdf, preds, *, pairs=None, max_elements: int = _DEFAULT_MAX_ELEMENTS) -> list:
+    """:func:`per_pixel_brdf_error` of several estimates against one ground truth, evaluating the ground truth's
+    reflection once (an evaluation scores four or five estimates per sample: most of its time).
+
+    Returns
+    -------
+    list of (H, W) float64, one per estimate, in order
+    """
+    preds = list(preds)
+    for pred in preds:
+        _check_same_shape(gt, pred)
     p = _check_pairs(light_view_pairs() if pairs is None else pairs)
     k = p.shape[0]
     h, w = gt.shape
@@ -203,15 +216,16 @@ def per_pixel_brdf_error(gt: Svbsdf, pred: Svbsdf, *, pairs=None,
     v_dir = p[:, 1].astype(np.float32).reshape(k, 1, 1, 3)
     cos2 = (p[:, 0, 2] ** 2).astype(np.float32).reshape(k, 1, 1, 1)
     rows = max(1, int(max_elements) // max(1, k * w))
-    out = np.empty((h, w), dtype=np.float64)
+    outs = [np.empty((h, w), dtype=np.float64) for _ in preds]
     for r0 in range(0, h, rows):
         sl = slice(r0, min(h, r0 + rows))
         f_gt = brdf(gt.albedo[sl], gt.normal[sl], gt.roughness[sl], gt.specular[sl], gt.opacity[sl], l_dir, v_dir)
-        f_hat = brdf(pred.albedo[sl], pred.normal[sl], pred.roughness[sl], pred.specular[sl], pred.opacity[sl],
-                     l_dir, v_dir)
-        term = np.cbrt(cos2 * (f_gt - f_hat) ** 2)
-        out[sl] = np.sqrt(term.mean(axis=(0, 3), dtype=np.float64))
-    return out
+        for pred, out in zip(preds, outs):
+            f_hat = brdf(pred.albedo[sl], pred.normal[sl], pred.roughness[sl], pred.specular[sl], pred.opacity[sl],
+                         l_dir, v_dir)
+            term = np.cbrt(cos2 * (f_gt - f_hat) ** 2)
+            out[sl] = np.sqrt(term.mean(axis=(0, 3), dtype=np.float64))
+    return outs
 
 
 def brdf_error(gt: Svbsdf, pred: Svbsdf, *, pairs=None, max_elements: int = _DEFAULT_MAX_ELEMENTS) -> float:

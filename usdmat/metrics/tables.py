@@ -14,7 +14,7 @@ from usdmat.errors import InputError
 from usdmat.material import Svbsdf
 from usdmat.metrics import image, maps, render
 
-__all__ = ["DELIGHTING_KEYS", "SVBSDF_KEYS", "delighting_table", "svbsdf_table"]
+__all__ = ["DELIGHTING_KEYS", "SVBSDF_KEYS", "delighting_table", "svbsdf_table", "svbsdf_tables"]
 
 DELIGHTING_KEYS = ("PSNR", "SSIM", "dE", "FLIP", "LPIPS")
 SVBSDF_KEYS = ("L1_A", "L1_R", "L1_S", "L1_T", "angular_N", "jaccard_O", "pearson_R", "pearson_S", "pearson_T",
@@ -73,21 +73,34 @@ def svbsdf_table(gt: Svbsdf, pred: Svbsdf, *, pairs=None) -> dict:
     """
     if not isinstance(gt, Svbsdf) or not isinstance(pred, Svbsdf):
         raise InputError("svbsdf_table takes two Svbsdf objects")
-    if gt.shape != pred.shape:
-        raise InputError(f"ground truth is {gt.shape}, the estimate {pred.shape}; resample one to the other first")
-    l_brdf = render.brdf_error(gt, pred, pairs=pairs)
-    l_btdf = render.btdf_error(gt, pred)
-    return {
-        "L1_A": maps.l1(gt.albedo, pred.albedo),
-        "L1_R": maps.l1(gt.roughness, pred.roughness),
-        "L1_S": maps.l1(gt.specular, pred.specular),
-        "L1_T": maps.l1(gt.transmittance, pred.transmittance),
-        "angular_N": maps.angular_error(gt.normal, pred.normal),
-        "jaccard_O": maps.jaccard(gt.opacity, pred.opacity),
-        "pearson_R": maps.pearson(gt.roughness, pred.roughness),
-        "pearson_S": maps.pearson(gt.specular, pred.specular),
-        "pearson_T": maps.pearson(gt.transmittance, pred.transmittance),
-        "L_BRDF": l_brdf,
-        "L_BTDF": l_btdf,
-        "L_BSDF": 0.5 * l_brdf + 0.5 * l_btdf,
-    }
+    return svbsdf_tables(gt, {"estimate": pred}, pairs=pairs)["estimate"]
+
+
+def svbsdf_tables(gt: Svbsdf, preds: dict, *, pairs=None) -> dict:
+    """:func:`svbsdf_table` for several named estimates of one ground truth ({name: Svbsdf} -> {name: table}),
+    rendering the ground truth's reflection once for all of them."""
+    if not isinstance(gt, Svbsdf) or not all(isinstance(p, Svbsdf) for p in preds.values()):
+        raise InputError("svbsdf_tables takes a ground-truth Svbsdf and a dict of Svbsdf estimates")
+    for pred in preds.values():
+        if gt.shape != pred.shape:
+            raise InputError(f"ground truth is {gt.shape}, the estimate {pred.shape}; resample one to the other first")
+    errors = render.per_pixel_brdf_errors(gt, list(preds.values()), pairs=pairs)
+    out = {}
+    for (name, pred), per_pixel in zip(preds.items(), errors):
+        l_brdf = float(per_pixel.mean())
+        l_btdf = render.btdf_error(gt, pred)
+        out[name] = {
+            "L1_A": maps.l1(gt.albedo, pred.albedo),
+            "L1_R": maps.l1(gt.roughness, pred.roughness),
+            "L1_S": maps.l1(gt.specular, pred.specular),
+            "L1_T": maps.l1(gt.transmittance, pred.transmittance),
+            "angular_N": maps.angular_error(gt.normal, pred.normal),
+            "jaccard_O": maps.jaccard(gt.opacity, pred.opacity),
+            "pearson_R": maps.pearson(gt.roughness, pred.roughness),
+            "pearson_S": maps.pearson(gt.specular, pred.specular),
+            "pearson_T": maps.pearson(gt.transmittance, pred.transmittance),
+            "L_BRDF": l_brdf,
+            "L_BTDF": l_btdf,
+            "L_BSDF": 0.5 * l_brdf + 0.5 * l_btdf,
+        }
+    return out

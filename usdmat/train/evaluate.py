@@ -96,7 +96,7 @@ def evaluate(dataset, models_dir=None, *, limit: int | None = None, coarse: bool
     from usdmat.color import linear_to_srgb, srgb_to_linear
     from usdmat.inference.delight import DelitScan, delight
     from usdmat.inference.svbsdf import estimate_svbsdf
-    from usdmat.metrics import LPIPS_UNAVAILABLE, SVBSDF_KEYS, delighting_table, svbsdf_table
+    from usdmat.metrics import LPIPS_UNAVAILABLE, SVBSDF_KEYS, delighting_table, svbsdf_tables
 
     try:
         from usdmat.synth.dataset import SynthDataset
@@ -132,13 +132,13 @@ def evaluate(dataset, models_dir=None, *, limit: int | None = None, coarse: bool
             est_diffuse = estimate_svbsdf(DelitScan.from_scan(diffuse), model=sm)
             est_plain = estimate_svbsdf(no_delight, model=sm)
             opaque = {"transmittance": np.zeros(gt.shape, np.float32), "opacity": np.ones(gt.shape, bool)}
-            s_rows["diffuse input"].append(svbsdf_table(gt, est_diffuse))
-            s_rows["no delighting"].append(svbsdf_table(gt, est_plain))
-            s_rows["opaque + no delighting"].append(svbsdf_table(gt, est_plain.replace(**opaque)))
+            estimates = {"diffuse input": est_diffuse, "no delighting": est_plain,
+                         "opaque + no delighting": est_plain.replace(**opaque)}
             if delit is not None:
                 est = estimate_svbsdf(delit, model=sm)
-                s_rows["delight + svbsdf"].append(svbsdf_table(gt, est))
-                s_rows["opaque"].append(svbsdf_table(gt, est.replace(**opaque)))
+                estimates |= {"delight + svbsdf": est, "opaque": est.replace(**opaque)}
+            for name, row in svbsdf_tables(gt, estimates).items():  # the ground truth is rendered once
+                s_rows[name].append(row)
         if progress:
             progress(i + 1, count)
 
