@@ -7,12 +7,12 @@ import pytest
 
 # Absolute / relative tolerances by what is compared. Say which row a test uses.
 TOL = {
-    "float32": dict(atol=1e-5, rtol=1e-5),
-    "float16": dict(atol=2e-3, rtol=2e-3),
-    "uint8": dict(atol=1.0 / 255 * 0.5 + 1e-6, rtol=0.0),  # half a code value
-    "uint16": dict(atol=1.0 / 65535 * 0.5 + 1e-7, rtol=0.0),
-    "onnx": dict(atol=1e-4, rtol=1e-4),  # torch vs onnxruntime
-    "integral": dict(atol=2e-3, rtol=2e-3),  # Monte Carlo / quadrature integrals
+    "float32": {"atol": 1e-5, "rtol": 1e-5},
+    "float16": {"atol": 2e-3, "rtol": 2e-3},
+    "uint8": {"atol": 1.0 / 255 * 0.5 + 1e-6, "rtol": 0.0},  # half a code value
+    "uint16": {"atol": 1.0 / 65535 * 0.5 + 1e-7, "rtol": 0.0},
+    "onnx": {"atol": 1e-4, "rtol": 1e-4},  # torch vs onnxruntime
+    "integral": {"atol": 2e-3, "rtol": 2e-3},  # Monte Carlo / quadrature integrals
 }
 
 

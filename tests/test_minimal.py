@@ -12,3 +12,11 @@ def test_public_api_resolves():
 
     for name in ("Svbsdf", "UsdmatError", "InputError", "Scan"):
         assert getattr(usdmat, name) is not None
+
+
+def test_public_names_are_the_lazy_ones():
+    """`__all__` is spelled out for static tools; it must name exactly the lazily imported API."""
+    import usdmat
+
+    assert set(usdmat.__all__) == set(usdmat._LAZY) | {"__version__"}
+    assert len(usdmat.__all__) == len(set(usdmat.__all__))

@@ -36,7 +36,28 @@ _LAZY = {
     "acquire": "usdmat.capture.sane",
 }
 
-__all__ = sorted(_LAZY) + ["__version__"]
+__all__ = [  # the lazy names above, spelled out for static tools
+    "AssetReport",
+    "ConfigError",
+    "DelitScan",
+    "ExportError",
+    "InputError",
+    "ModelError",
+    "Scan",
+    "ScannerError",
+    "Svbsdf",
+    "UsdmatError",
+    "__version__",
+    "acquire",
+    "batch",
+    "check",
+    "convert",
+    "delight",
+    "estimate_svbsdf",
+    "export_asset",
+    "find_scanners",
+    "read_scan",
+]
 
 
 def __getattr__(name: str):

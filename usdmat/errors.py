@@ -6,7 +6,7 @@ the CLI turns these into a one-line message and a non-zero exit code instead of 
 
 from __future__ import annotations
 
-__all__ = ["UsdmatError", "InputError", "ModelError", "ExportError", "ScannerError", "ConfigError", "EXIT_CODES"]
+__all__ = ["EXIT_CODES", "ConfigError", "ExportError", "InputError", "ModelError", "ScannerError", "UsdmatError"]
 
 
 class UsdmatError(Exception):
