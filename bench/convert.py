@@ -351,7 +351,7 @@ def main(argv=None) -> int:
                 flops = 2.0 * conv_macs(Path(info.path), plan.tile_shape) * plan.count
                 total_flops += flops
                 passes.append((kind, label, plan, flops))
-                halo = info.tile_halo or -(-info.receptive_field // 2)
+                halo = plan.rows.halo
                 print(f"  {kind} {label}: {plan.count} tiles of {plan.tile_shape[0]}x{plan.tile_shape[1]}, halo {halo} px "
                       f"(overhead x{plan.processed_pixels / (pshape[0] * pshape[1]):.2f}), {flops / 1e12:.3f} TFLOP")
         gflops = gemm_gflops(args.threads)

@@ -348,3 +348,6 @@ def test_svbsdf_table(rng):
     assert many["same"] == same and many["pred"] == table
     with pytest.raises(InputError, match="resample"):
         metrics.svbsdf_tables(gt, {"small": _material(rng, 4, 4)})
+    assert metrics.svbsdf_tables(gt, {}) == {}
+    with pytest.raises(InputError, match="dict"):
+        metrics.svbsdf_tables(gt, [pred])

@@ -233,3 +233,6 @@ def test_default_plan_runs_a_small_image_as_one_tile():
     assert over.count > 1 and max(over.tile_shape) <= DEFAULT_TILE
     exact = plan_for_model((1024, 1024), SimpleNamespace(receptive_field=399, size_multiple=16, tile_halo=None))
     assert exact.count == 1 and exact.rows.halo == 200  # no measured halo: half the receptive field
+    assert plan_for_model((1024, 1024), info, tile=0) == small  # 0 means the default, as on the command line
+    strip = plan_for_model((100, 5000), info)  # area would fit, but one 5 k-pixel-long tile is not wanted
+    assert strip.count > 1 and max(strip.tile_shape) <= DEFAULT_TILE

@@ -148,8 +148,13 @@ def test_orthogonal_init():
     net = ResidualUNet(base=4, depth=2, max_width=8, init_gain=1.0)
     w = net.encoder.stem[0].weight.flatten(1)  # (4, 27): rows orthonormal
     assert_close((w @ w.T).detach(), torch.eye(4), "float32")
-    w = ResidualUNet(base=4, depth=2, max_width=8).encoder.stem[0].weight.flatten(1)  # default: the LeakyReLU gain
-    assert_close((w @ w.T).detach(), torch.eye(4) * LEAKY_RELU_GAIN**2, "float32")
+    gained = [ResidualUNet(base=4, depth=2, max_width=8), SvbsdfNet(base=4, depth=2, max_width=8),
+              PatchDiscriminator(3, 4)]
+    for module in gained:  # default: the LeakyReLU gain, in every network
+        w = next(m for m in module.modules() if isinstance(m, torch.nn.Conv2d)).weight.flatten(1)
+        assert_close((w @ w.T).detach(), torch.eye(4) * LEAKY_RELU_GAIN**2, "float32")
+    w = SvbsdfNet(base=4, depth=2, max_width=8, init_gain=0.5).encoder.stem[0].weight.flatten(1)
+    assert_close((w @ w.T).detach(), torch.eye(4) * 0.25, "float32")
 
 
 def test_leaky_relu_gain_keeps_deep_features_alive():

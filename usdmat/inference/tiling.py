@@ -15,7 +15,9 @@ image can be cut into tiles that overlap by more than that field and stitched ba
 
 Tiles run one at a time and accumulate into float32 output buffers of the image's size (the blend weights sum to
 one, so no weight buffer is needed); peak memory is those buffers plus one tile's activations, whatever the image
-size. The tile size asked for is an upper bound: each axis uses the smallest tile that needs no more tiles.
+size. The tile size asked for is an upper bound: each axis uses the smallest tile that needs no more tiles. With the
+default tile (`plan_for_model`, what `infer` uses), an image that fits in one padded tile of at most
+`SINGLE_TILE_MAX_PIXELS` pixels (and 2 x `DEFAULT_TILE` per side) runs as that one tile instead.
 """
 
 from __future__ import annotations
@@ -202,6 +204,7 @@ def plan_for_model(shape, info, *, tile: int | None = None, blend: int = DEFAULT
     `halo` is given. An explicit `tile` is a hard limit; with the default (None), an image that fits in one tile of at
     most `SINGLE_TILE_MAX_PIXELS` runs as that one tile, larger images in `DEFAULT_TILE` tiles.
     """
+    tile = tile or None  # 0 means the default, as everywhere else
     if halo is None:
         halo = getattr(info, "tile_halo", None)  # measured at export; None: half the receptive field
     kwargs = {"receptive_field": info.receptive_field, "multiple": info.size_multiple, "blend": blend, "halo": halo}
@@ -210,7 +213,9 @@ def plan_for_model(shape, info, *, tile: int | None = None, blend: int = DEFAULT
         h = plan.rows.halo
         edge = max(_round_up(h, info.size_multiple) + int(n) + h for n in shape)
         whole = plan_tiles(shape, tile=edge, **kwargs)
-        if whole.count == 1 and whole.rows.tile * whole.cols.tile <= SINGLE_TILE_MAX_PIXELS:
+        # the area bounds memory; the edge cap keeps a long thin strip from becoming one very long tile
+        if whole.count == 1 and whole.rows.tile * whole.cols.tile <= SINGLE_TILE_MAX_PIXELS \
+                and max(whole.tile_shape) <= 2 * DEFAULT_TILE:
             return whole
     return plan
 

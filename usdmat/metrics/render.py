@@ -31,6 +31,7 @@ __all__ = [
     "light_view_pairs",
     "pairs_document",
     "per_pixel_brdf_error",
+    "per_pixel_brdf_errors",
 ]
 
 #: Seed of the shipped pair set (the random parts of the recipe: view permutation and small jitters).

@@ -79,8 +79,11 @@ def svbsdf_table(gt: Svbsdf, pred: Svbsdf, *, pairs=None) -> dict:
 def svbsdf_tables(gt: Svbsdf, preds: dict, *, pairs=None) -> dict:
     """:func:`svbsdf_table` for several named estimates of one ground truth ({name: Svbsdf} -> {name: table}),
     rendering the ground truth's reflection once for all of them."""
-    if not isinstance(gt, Svbsdf) or not all(isinstance(p, Svbsdf) for p in preds.values()):
+    if not isinstance(gt, Svbsdf) or not isinstance(preds, dict) \
+            or not all(isinstance(p, Svbsdf) for p in preds.values()):
         raise InputError("svbsdf_tables takes a ground-truth Svbsdf and a dict of Svbsdf estimates")
+    if not preds:
+        return {}
     for pred in preds.values():
         if gt.shape != pred.shape:
             raise InputError(f"ground truth is {gt.shape}, the estimate {pred.shape}; resample one to the other first")

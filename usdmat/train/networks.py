@@ -277,7 +277,7 @@ class SvbsdfNet(nn.Module):
                 for name, ch in _SVBSDF_CHANNELS.items()
             }
         )
-        orthogonal_init(self)
+        orthogonal_init(self, init_gain)
 
     @property
     def size_multiple(self) -> int:
