@@ -76,3 +76,24 @@ def test_eval_errors(setup, tmp_path, capsys):
     assert main(["eval", str(data), "--models", str(tmp_path)]) == 3  # ModelError: no models there
     assert "no delight.onnx or svbsdf.onnx" in capsys.readouterr().err
     assert main(["eval", str(tmp_path / "missing"), "--models", str(setup[1])]) == 2
+
+
+def test_lbsdf_bounds_tool(setup, capsys):
+    """tools/lbsdf_bounds.py: the reference row first; knowing the true transmittance and opacity removes L_BTDF
+    error the opaque reference has, and true maps with the true R/S means would score zero."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "tools" / "lbsdf_bounds.py"
+    spec = importlib.util.spec_from_file_location("lbsdf_bounds", path)
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    data, _ = setup
+    result = tool.bounds(data, 2, 0.6, 0.25)
+    names = list(result)
+    assert names[0].startswith("reference") and len(names) == 4
+    ref, oracle = result[names[0]], result[names[-1]]
+    assert oracle["L_BTDF"] <= ref["L_BTDF"] + 1e-9
+    assert all(v["L_BSDF"] == pytest.approx(0.5 * v["L_BRDF"] + 0.5 * v["L_BTDF"]) for v in result.values())
+    assert tool.main([str(data), "--limit", "1", "--roughness", "0.6", "--specular", "0.25"]) == 0
+    assert "| reference" in capsys.readouterr().out
