@@ -351,7 +351,7 @@ def test_delight_objective_terms():
 
 def test_shipped_configs_load():
     names = {p.stem: load_config(p) for p in CONFIGS.glob("*.toml")}
-    for row in ("delight_full", "svbsdf_full", "delight_baseline", "delight_adv", "delight_cycle",
+    for row in ("delight_full", "delight_channel", "svbsdf_full", "delight_baseline", "delight_adv", "delight_cycle",
                 "delight_residual", "delight_fullloss", "delight_aug", "smoke"):
         assert row in names
     base, full = names["delight_baseline"], names["delight_full"]
