@@ -6,7 +6,8 @@ It prints figures and never fails on a time (exit 0 unless the conversion itself
 - the networks' FLOP count for this image: 2 x the Conv MACs of one tile (ONNX shape inference on the tile shape)
   x the number of tiles of every pass (fine delight, coarse delight, svbsdf), so tile overlap and padding count;
 - a FLOP floor: those FLOPs divided by the GEMM throughput of onnxruntime measured in the same run (a large MatMul
-  on the same threads), and the ratio of the measured inference time to that floor;
+  on the same threads, before and after the conversion; the higher figure, so a machine that slows down mid-run
+  gives a stricter floor, not a kinder one), and the ratio of the measured inference time to that floor;
 - onnxruntime against PyTorch eager on the same network and tile: the torch model is built from the ONNX graph's
   own initializers by a small interpreter (Conv/Relu/MaxPool/Resize/Concat/Split/activations), so both run the
   identical network; their outputs are compared too.
@@ -308,6 +309,7 @@ def main(argv=None) -> int:
         print(f"scan: {args.size}x{args.size} 16-bit TIFF, {mp:.1f} MP at {args.ppi:.0f} PPI "
               f"({scan.stat().st_size / 1e6:.0f} MB, generated in {time.perf_counter() - t0:.1f} s)")
 
+        gflops_before = gemm_gflops(args.threads)
         cmd = [sys.executable, __file__, "--child", "--scan", str(scan), "--out", str(tmp / "out"),
                "--models", str(folder), "--threads", str(args.threads)]
         if args.tile:
@@ -354,12 +356,14 @@ def main(argv=None) -> int:
                 halo = plan.rows.halo
                 print(f"  {kind} {label}: {plan.count} tiles of {plan.tile_shape[0]}x{plan.tile_shape[1]}, halo {halo} px "
                       f"(overhead x{plan.processed_pixels / (pshape[0] * pshape[1]):.2f}), {flops / 1e12:.3f} TFLOP")
-        gflops = gemm_gflops(args.threads)
+        gflops_after = gemm_gflops(args.threads)
+        gflops = max(gflops_before, gflops_after)
         floor = total_flops / (gflops * 1e9)
         inference = t.get("delight.fine", 0) + t.get("delight.coarse", 0) + t.get("svbsdf.network", 0)
         print(f"network FLOPs for this image: {total_flops / 1e12:.3f} TFLOP "
               f"({total_flops / (shape[0] * shape[1]) / 1e3:.1f} kFLOP per scan pixel, overlap included)")
-        print(f"GEMM throughput (onnxruntime MatMul 2048^3, {args.threads} threads): {gflops:.1f} GFLOP/s")
+        print(f"GEMM throughput (onnxruntime MatMul 2048^3, {args.threads} threads): {gflops:.1f} GFLOP/s "
+              f"(before the conversion {gflops_before:.1f}, after it {gflops_after:.1f}; the higher one is used)")
         print(f"FLOP floor {floor:.1f} s; measured inference {inference:.1f} s; ratio {inference / floor:.2f}")
 
         kind, _, plan, _ = passes[0]
