@@ -80,7 +80,7 @@ def test_eval_errors(setup, tmp_path, capsys):
 
 def test_lbsdf_bounds_tool(setup, capsys):
     """tools/lbsdf_bounds.py: the reference row first; knowing the true transmittance and opacity removes L_BTDF
-    error the opaque reference has, and true maps with the true R/S means would score zero."""
+    error the opaque reference has."""
     import importlib.util
     from pathlib import Path
 
