@@ -84,10 +84,7 @@ def svbsdf_tables(gt: Svbsdf, preds: dict, *, pairs=None) -> dict:
         raise InputError("svbsdf_tables takes a ground-truth Svbsdf and a dict of Svbsdf estimates")
     if not preds:
         return {}
-    for pred in preds.values():
-        if gt.shape != pred.shape:
-            raise InputError(f"ground truth is {gt.shape}, the estimate {pred.shape}; resample one to the other first")
-    errors = render.per_pixel_brdf_errors(gt, list(preds.values()), pairs=pairs)
+    errors = render.per_pixel_brdf_errors(gt, list(preds.values()), pairs=pairs)  # checks every shape first
     out = {}
     for (name, pred), per_pixel in zip(preds.items(), errors):
         l_brdf = float(per_pixel.mean())

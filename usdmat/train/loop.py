@@ -501,8 +501,10 @@ class SvbsdfTrainer(Trainer):
 
     def build(self) -> None:
         m, t, w = self.cfg.model, self.cfg.train, self.cfg.loss
-        self.models["M_BSDF"] = SvbsdfNet(m.base_width, m.depth, m.max_width, m.norm, m.attention,
-                                          m.decoder_scale, m.gate, m.channel_multiple, m.init_gain).to(self.device)
+        self.models["M_BSDF"] = SvbsdfNet(
+            base=m.base_width, depth=m.depth, max_width=m.max_width, norm=m.norm, attention=m.attention,
+            decoder_scale=m.decoder_scale, gate=m.gate, channel_multiple=m.channel_multiple, init_gain=m.init_gain,
+        ).to(self.device)
         self.optims["G"] = self._optimizer(self.models["M_BSDF"].parameters(), t.lr)
         self.scheds["G"] = self._scheduler(self.optims["G"])
         if w.adv > 0:
