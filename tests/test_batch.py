@@ -410,7 +410,7 @@ def scheduler(tmp_path_factory):
     port = _free_port()
     # allowed-failures 0: the first worker death of a task already raises KilledWorker in the client, so the
     # kill test goes through usdmat's own re-submission (Dask's rescheduling would hide it)
-    proc = _start(["dask", "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+    proc = _start([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
                   logs / "scheduler.log", env=_env({"DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES": "0"}))
     address = f"tcp://127.0.0.1:{port}"
     deadline = time.monotonic() + 30
@@ -434,7 +434,7 @@ def worker_factory(scheduler, tmp_path):
 
     def start(extra_env=None):
         env = _env(extra_env)
-        proc = _start(["dask", "worker", scheduler, "--host", "127.0.0.1", "--nworkers", "1", "--nthreads", "1",
+        proc = _start([sys.executable, "-m", "distributed.cli.dask_worker", scheduler, "--host", "127.0.0.1", "--nworkers", "1", "--nthreads", "1",
                        "--no-dashboard", "--local-directory", str(tmp_path / "dask-worker"), "--death-timeout", "60"],
                       tmp_path / f"worker{len(started)}.log", env=env)
         started.append(proc)

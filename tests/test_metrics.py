@@ -35,10 +35,27 @@ def _tilted(h, w, degrees, azimuth=0.0):
 # --------------------------------------------------------------------------- the shipped pairs
 
 
-def test_shipped_pairs_match_their_recipe_byte_for_byte():
+def _assert_same_document(shipped, regenerated, where="$"):
+    # numbers to 1e-12: the 17th printed digit of a float moves between numpy builds
+    if isinstance(shipped, dict):
+        assert isinstance(regenerated, dict) and shipped.keys() == regenerated.keys(), where
+        for key in shipped:
+            _assert_same_document(shipped[key], regenerated[key], f"{where}.{key}")
+    elif isinstance(shipped, list):
+        assert isinstance(regenerated, list) and len(shipped) == len(regenerated), where
+        for i, (a, b) in enumerate(zip(shipped, regenerated)):
+            _assert_same_document(a, b, f"{where}[{i}]")
+    elif isinstance(shipped, float) or isinstance(regenerated, float):
+        assert regenerated == pytest.approx(shipped, rel=1e-12, abs=1e-12), where
+    else:
+        assert shipped == regenerated, where
+
+
+def test_shipped_pairs_match_their_recipe():
     shipped = resources.files("usdmat").joinpath("data", render.PAIRS_FILE).read_text(encoding="utf-8")
-    assert shipped == render_json(render.PAIRS_SEED), "regenerate: python3 -m usdmat.metrics.make_pairs ..."
     doc = json.loads(shipped)
+    # regenerate with: python3 -m usdmat.metrics.make_pairs PATH
+    _assert_same_document(doc, json.loads(render_json(render.PAIRS_SEED)))
     assert doc["seed"] == render.PAIRS_SEED and doc["count"] == 50 and len(doc["recipe"]) == 3
 
 

@@ -1,7 +1,7 @@
 """Regenerate the shipped L_BRDF light/view pairs: ``python3 -m usdmat.metrics.make_pairs PATH [--seed N]``.
 
-The output is byte-for-byte the committed ``usdmat/data/light_view_pairs.json`` for the default seed (a test
-checks it), so the data file can always be traced back to its recipe in :mod:`usdmat.metrics.render`.
+The output is the committed ``usdmat/data/light_view_pairs.json`` for the default seed (a test compares the two
+to 1e-12), so the data file can always be traced back to its recipe in :mod:`usdmat.metrics.render`.
 """
 
 from __future__ import annotations
