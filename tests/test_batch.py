@@ -29,7 +29,7 @@ from usdmat import library, library_index, library_jobs
 from usdmat.errors import ConfigError, InputError, ModelError
 
 REPO = Path(__file__).resolve().parent.parent
-SCHEMA = json.loads((REPO / "schemas" / "library.schema.json").read_text(encoding="utf-8"))
+SCHEMA = json.loads((REPO / "usdmat" / "schemas" / "library.schema.json").read_text(encoding="utf-8"))
 
 
 # ------------------------------------------------------------------------------------------------------ helpers

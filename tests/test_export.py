@@ -99,7 +99,7 @@ def test_report_json_validates_against_schema(asset):
 
     out, report = asset
     data = json.loads((out / NAME / "report.json").read_text())
-    schema = json.loads((ROOT / "schemas" / "report.schema.json").read_text())
+    schema = json.loads((ROOT / "usdmat" / "schemas" / "report.schema.json").read_text())
     jsonschema.Draft202012Validator.check_schema(schema)
     jsonschema.validate(data, schema)
     assert data == json.loads(report.dumps())

@@ -13,7 +13,7 @@ import numpy as np
 from conftest import assert_close
 
 ROOT = Path(__file__).resolve().parents[1]
-SCHEMA_DIR = ROOT / "schemas" / "usdmat_capture"
+SCHEMA_DIR = ROOT / "usdmat" / "schemas" / "usdmat_capture"
 
 
 def _plug_info() -> dict:

@@ -14,7 +14,7 @@ from usdmat.errors import ConfigError, InputError
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "usdmat" / "capture" / "scanner_profiles.json"
-SCHEMA = ROOT / "schemas" / "scanner_profiles.schema.json"
+SCHEMA = ROOT / "usdmat" / "schemas" / "scanner_profiles.schema.json"
 
 
 @pytest.fixture(scope="module")

@@ -30,7 +30,7 @@ __all__ = [
 
 INDEX_JSON = "library.json"
 INDEX_USDA = "library.usda"
-#: `schema` value of library.json; its JSON Schema is schemas/library.schema.json
+#: `schema` value of library.json; its JSON Schema is usdmat/schemas/library.schema.json
 SCHEMA_ID = "usdmat.library/1"
 THUMBNAIL_NAME = "thumbnail.png"
 #: longest side of a thumbnail, pixels

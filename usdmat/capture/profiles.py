@@ -1,7 +1,7 @@
 """Scanner profiles: what usdmat knows about a flatbed model, looked up by its USB vendor:product ID.
 
 The data (`scanner_profiles.json`, package data) is generated from SANE's device descriptions by
-`tools/make_scanner_profiles.py`; its schema is `schemas/scanner_profiles.schema.json`. A profile tells discovery what a
+`tools/make_scanner_profiles.py`; its schema is `usdmat/schemas/scanner_profiles.schema.json`. A profile tells discovery what a
 USB device is, tells acquisition which SANE backend drives it, and tells `--illumination auto` whether the scanner lights
 the material from one side (a directional scan that needs delighting) or from both (an already diffuse, albedo-like scan).
 """

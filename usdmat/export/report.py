@@ -1,7 +1,7 @@
 """`AssetReport`: what an export wrote, how long each step took, which models made the maps, what validation found.
 
 It is the return value of `usdmat.export_asset` and `usdmat.convert`, and it is written beside the asset as
-`report.json` (JSON Schema: `schemas/report.schema.json`; `SCHEMA_ID` names the version of that format).
+`report.json` (JSON Schema: `usdmat/schemas/report.schema.json`; `SCHEMA_ID` names the version of that format).
 """
 
 from __future__ import annotations

@@ -19,6 +19,7 @@ from pathlib import Path
 
 from usdmat.errors import ExportError
 from usdmat.export.geometry import SHAPES, build_preview, st_scale
+from usdmat.schemas import SCHEMAS
 
 __all__ = [
     "CAPTURE_API",
@@ -33,7 +34,7 @@ __all__ = [
 ]
 
 CAPTURE_API = "UsdmatCaptureAPI"
-#: Attribute name -> (Sdf value type name, python type); mirrors schemas/usdmat_capture/generatedSchema.usda.
+#: Attribute name -> (Sdf value type name, python type); mirrors usdmat/schemas/usdmat_capture/generatedSchema.usda.
 CAPTURE_ATTRIBUTES = {
     "usdmat:capture:ppi": ("double", float),
     "usdmat:capture:texelSize": ("double", float),
@@ -50,11 +51,9 @@ _MTLX_PREFIX = "mtlx_"
 
 
 def schema_dir() -> Path | None:
-    """Folder of the codeless schema plug-in: $USDMAT_SCHEMA_DIR, the repository's schemas/usdmat_capture, or the
-    copy shipped as package data (usdmat/data/usdmat_capture); None when none is found."""
-    here = Path(__file__).resolve()
-    candidates = [os.environ.get("USDMAT_SCHEMA_DIR"), here.parents[2] / "schemas" / "usdmat_capture",
-                  here.parents[1] / "data" / "usdmat_capture"]
+    """Folder of the codeless schema plug-in: $USDMAT_SCHEMA_DIR, else the package data usdmat/schemas/usdmat_capture
+    (shipped in the wheel too); None when neither holds a plugInfo.json."""
+    candidates = [os.environ.get("USDMAT_SCHEMA_DIR"), SCHEMAS / "usdmat_capture"]
     for candidate in candidates:
         if candidate and (Path(candidate) / "plugInfo.json").is_file():
             return Path(candidate)

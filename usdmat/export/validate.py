@@ -19,6 +19,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from usdmat.errors import InputError
+from usdmat.schemas import SCHEMAS
 
 __all__ = [
     "PROFILES",
@@ -36,8 +37,8 @@ SEVERITIES = ("error", "warning", "info")
 PROFILES = ("auto", "arkit", "full")
 USD_EXTENSIONS = (".usd", ".usda", ".usdc", ".usdz")
 MTLX_EXTENSION = ".mtlx"
-# The repository's JSON Schema for report.json (ARCHITECTURE section 1 layout: schemas/ beside usdmat/).
-REPORT_SCHEMA = Path(__file__).resolve().parents[2] / "schemas" / "report.schema.json"
+# The JSON Schema for report.json, shipped as package data.
+REPORT_SCHEMA = SCHEMAS / "report.schema.json"
 
 # usd-core has no usdMtlx plugin, so Sdr knows no MaterialX node ids and ShaderSdrCompliance reports every ND_*
 # shader as MissingShaderIdInRegistry. That says nothing about the asset; only that one error, and only for

@@ -1,7 +1,7 @@
 """Synthetic datasets on disk: `write_dataset` renders samples into a documented folder layout, `SynthDataset` reads
 them back as `SynthSample` objects.
 
-Layout (JSON Schema: ``schemas/synth_dataset.schema.json``)::
+Layout (JSON Schema: ``usdmat/schemas/synth_dataset.schema.json``)::
 
     DIR/index.json                  what was rendered: format, versions, seed, size, arguments, one entry per sample
     DIR/samples/000000/directional.png   I_l, RGB 16-bit, sRGB-encoded (as render_sample returns it), pHYs = PPI
