@@ -243,3 +243,19 @@ def corrupt_file(path) -> Path:
     data = build_model("delight").SerializeToString()
     path.write_bytes(b"\x00garbage" + data[: len(data) // 3])
     return path
+
+
+def trust_models(models_dir) -> Path:
+    """Write an identity `calibration.json` (every estimated map ships at full weight) for the models in
+    `models_dir`, for tests of the network path; without one, `usdmat.convert` ships the constant defaults."""
+    import hashlib
+
+    from usdmat.inference.confidence import CALIBRATION_FILE, Calibration
+
+    models = {p.stem: hashlib.sha256(p.read_bytes()).hexdigest() for p in Path(models_dir).glob("*.onnx")
+              if p.stem in ("delight", "svbsdf")}
+    calibration = Calibration.identity("test fixture")
+    path = Path(models_dir) / CALIBRATION_FILE
+    doc = calibration.to_json() | {"models": models}
+    path.write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
+    return path

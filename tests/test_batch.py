@@ -105,6 +105,7 @@ def models_dir(tmp_path_factory):
     folder = tmp_path_factory.mktemp("models")
     onnx_fixtures.delight_model(folder)
     onnx_fixtures.svbsdf_model(folder)
+    onnx_fixtures.trust_models(folder)
     return folder
 
 

@@ -329,6 +329,7 @@ def test_scan_convert_records_the_device(tmp_path, monkeypatch, capsys):
     models.mkdir()
     onnx_fixtures.delight_model(models)
     onnx_fixtures.svbsdf_model(models)
+    onnx_fixtures.trust_models(models)
     v850 = next(p for p in discovery.lookup(0x04B8, 0x0151) if p.model == "Perfection V850 Pro")
     monkeypatch.setattr(discovery, "profile_for_sane_device", lambda name, backend=None: v850)
     argv = ["-o", str(tmp_path / "out"), "--device", "test", "--ppi", "75", "--name", "swatch", "--convert",

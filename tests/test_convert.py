@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 import pytest
-from onnx_fixtures import broken_model, delight_model, svbsdf_model
+from onnx_fixtures import broken_model, delight_model, svbsdf_model, trust_models
 
 from usdmat.capture.scan import Scan
 from usdmat.cli import main
@@ -19,6 +19,7 @@ def models(tmp_path_factory):
     folder = tmp_path_factory.mktemp("models")
     delight_model(folder, depth=1, convs=1, seed=1)
     svbsdf_model(folder, depth=1, convs=1, seed=2)
+    trust_models(folder)  # these tests follow the network path; test_confidence covers the defaults
     return folder
 
 

@@ -56,14 +56,21 @@ def test_eval_json_and_do_no_harm(setup, capsys):
     result = json.loads(capsys.readouterr().out)
     assert result["count"] == 2
     rows = result["delighting"]["rows"]
-    assert set(rows) == {"no delighting", "delight"}
+    assert set(rows) == {"no delighting", "delight", "delight, gated"}
+    # no calibration beside these models: the shipped (gated) albedo is the scan itself
+    assert rows["delight, gated"]["PSNR"] == pytest.approx(rows["no delighting"]["PSNR"], abs=1e-6)
+    assert set(result["calibration"]["weights"].values()) == {0.0}
     assert rows["delight"]["LPIPS"] is None
     # the identity-initialised model returns its input: same PSNR as no delighting, no scan made worse
     assert math.isclose(rows["delight"]["PSNR"], rows["no delighting"]["PSNR"], abs_tol=0.05)
     assert abs(result["delighting"]["psnr_gain_db"]) < 0.05
     assert result["delighting"]["worse_than_no_delighting"]["count"] == 0
     s = result["svbsdf"]["rows"]
-    assert set(s) == {"diffuse input", "no delighting", "opaque", "opaque + no delighting", "delight + svbsdf"}
+    assert set(s) == {"diffuse input", "no delighting", "opaque", "opaque + no delighting", "defaults",
+                      "delight + svbsdf, ungated", "delight + svbsdf"}
+    # uncalibrated: the shipped row is the defaults row (flat normal, T = 0, O = 1, R = S = 0.5)
+    assert s["delight + svbsdf"]["angular_N"] == pytest.approx(s["defaults"]["angular_N"], abs=1e-6)
+    assert s["delight + svbsdf"]["L_BSDF"] == pytest.approx(s["defaults"]["L_BSDF"], rel=1e-6)
     for row in s.values():
         assert {"L1_A", "angular_N", "jaccard_O", "L_BRDF", "L_BTDF", "L_BSDF"} <= set(row)
     # "opaque" forces T = 0: its L_BTDF equals the ground truth's mean T·A·O, independent of the estimate

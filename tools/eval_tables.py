@@ -36,10 +36,12 @@ def tables(path: Path) -> str:
     parts.append(_table(["delighting", *DELIGHT_KEYS, "LPIPS"],
                         [[name, *(_fmt(row.get(k)) for k in DELIGHT_KEYS), "unavailable"]
                          for name, row in d["rows"].items()]))
-    if "psnr_gain_db" in d:
-        w = d["worse_than_no_delighting"]
-        parts.append(f"Mean per-scan PSNR gain over no delighting: **{_fmt(d['psnr_gain_db'], 2)} dB**; scans made worse "
-                     f"than no delighting by more than {w['threshold_db']} dB: **{w['count']} of {w['of']}**.")
+    for suffix, label in (("", "delight"), ("_gated", "delight, gated (shipped)")):
+        if "psnr_gain_db" + suffix in d:
+            w = d["worse_than_no_delighting" + suffix]
+            parts.append(f"{label}: mean per-scan PSNR gain over no delighting: "
+                         f"**{_fmt(d['psnr_gain_db' + suffix], 2)} dB**; scans made worse than no delighting by more "
+                         f"than {w['threshold_db']} dB: **{w['count']} of {w['of']}**.")
     if "svbsdf" in r:
         s = r["svbsdf"]
         keys = [k for k in SVBSDF_KEYS if any(k in row for row in s["rows"].values())]

@@ -23,6 +23,7 @@ COMMANDS = {
     "synth": "usdmat.commands.synth",
     "train": "usdmat.commands.train",
     "eval": "usdmat.commands.eval",
+    "calibrate": "usdmat.commands.calibrate",
 }
 
 _EPILOG = "exit codes:\n" + "\n".join(f"  {code:>3}  {text}" for code, text in EXIT_CODES.items())

@@ -16,6 +16,8 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+
 from usdmat.errors import InputError
 
 __all__ = [
@@ -167,6 +169,7 @@ def convert(path_or_scan, out_dir, *, name=None, ppi=None, illumination="auto", 
         With a message that says what to change. Nothing is left in `out_dir` on any failure or interruption.
     """
     from usdmat.capture.scan import Scan, read_scan
+    from usdmat.inference.confidence import blend_albedo, gate_svbsdf, load_calibration, map_provenance
     from usdmat.inference.delight import DelitScan, delight
     from usdmat.inference.registry import load_model
     from usdmat.inference.session import choose_providers, default_threads
@@ -190,10 +193,12 @@ def convert(path_or_scan, out_dir, *, name=None, ppi=None, illumination="auto", 
     timings: dict[str, float] = {}
     stages: list[str] = []
     models: dict = {}
+    infos: dict = {}
 
     def load(kind):
         model = load_model(kind, models_dir=models_dir, threads=threads)
         models[kind] = model.info.to_json()
+        infos[kind] = model.info
         return model
 
     # fail fast on a broken installation: check the models before reading a large scan
@@ -218,16 +223,25 @@ def convert(path_or_scan, out_dir, *, name=None, ppi=None, illumination="auto", 
     name = str(name) if name is not None else default_name(source)
     decision = decide_illumination(scan, illumination)
 
-    if decision["illumination"] == "directional":
-        if delight_model is None:
-            t0 = time.perf_counter()
-            delight_model = load("delight")
-            timings["models"] += time.perf_counter() - t0
+    if decision["illumination"] == "directional" and delight_model is None:
+        t0 = time.perf_counter()
+        delight_model = load("delight")
+        timings["models"] += time.perf_counter() - t0
+    # do no harm: each estimated map ships only as far as held-out data shows it beats its default
+    calibration = load_calibration(infos if decision["illumination"] == "directional"
+                                   else {"svbsdf": infos["svbsdf"]})
+    albedo_weight = calibration.gate("albedo").weight
+    if decision["illumination"] == "directional" and albedo_weight > 0:
         t0 = time.perf_counter()
         delit = delight(scan, model=delight_model, tile=tile, coarse=coarse, progress=progress)
         timings["delight"] = time.perf_counter() - t0
         timings.update(delit.timings)
         stages.append("delight")
+        if albedo_weight < 1.0:
+            delit = replace(delit, albedo=blend_albedo(np.clip(scan.image, 0.0, 1.0), delit.albedo, albedo_weight),
+                            details={**delit.details, "calibrated_weight": albedo_weight})
+    elif decision["illumination"] == "directional":
+        delit = DelitScan.from_scan(scan, reason="delighting skipped: " + calibration.gate("albedo").reason)
     else:
         delit = DelitScan.from_scan(scan, reason=f"diffuse scan ({decision['reason']}): delighting skipped")
     scan_record = {"source": source, "shape": list(scan.shape), "ppi": scan.ppi, "device": scan.device,
@@ -237,9 +251,11 @@ def convert(path_or_scan, out_dir, *, name=None, ppi=None, illumination="auto", 
     t0 = time.perf_counter()
     svbsdf = estimate_svbsdf(delit, model=svbsdf_model, tile=tile, progress=progress,
                              metadata={"models": {k: v["version"] for k, v in models.items()}})
+    svbsdf = gate_svbsdf(svbsdf, calibration)
     timings["svbsdf"] = time.perf_counter() - t0
     timings.update(svbsdf.metadata.get("timings", {}))
     stages.append("svbsdf")
+    map_sources = map_provenance(calibration, delighted=decision["illumination"] == "directional")
     delit_details = dict(delit.details)
     del delit
 
@@ -250,6 +266,7 @@ def convert(path_or_scan, out_dir, *, name=None, ppi=None, illumination="auto", 
         "illumination": decision,
         "delight": delit_details,
         "svbsdf": {k: v for k, v in svbsdf.metadata.items() if k != "timings"},
+        "maps": map_sources,
         "scan": scan_record,
         "runtime": {"threads": threads, "providers": choose_providers(), "tile": tile, "coarse": bool(coarse)},
     }

@@ -12,7 +12,9 @@ Rows (the paper's Tables 1 and 2, section 6):
 - SVBSDF against the ground-truth maps: "diffuse input" (M_BSDF on the true I_d: the paper's upper bound),
   "no delighting" (M_BSDF on I_l, albedo = I_l), "opaque" (full pipeline with T = 0, O = 1),
   "opaque + no delighting" (the UMat-like baseline the issue's 40% target is measured against), and
-  "delight + svbsdf" (the full pipeline).
+  "defaults" (what ships with no model: the scan as albedo, flat normal, constant R and S, T = 0, O = 1),
+  "delight + svbsdf, ungated" (the networks' maps as they come) and "delight + svbsdf" (the full pipeline, with
+  the do-no-harm gates of the models' calibration, `usdmat.inference.confidence`, as `usdmat convert` applies them).
 """
 
 from __future__ import annotations
@@ -27,8 +29,9 @@ from usdmat.errors import InputError, ModelError
 
 __all__ = ["DELIGHT_ROWS", "SVBSDF_ROWS", "delight_array", "evaluate", "format_tables", "to_json"]
 
-DELIGHT_ROWS = ("no delighting", "delight")
-SVBSDF_ROWS = ("diffuse input", "no delighting", "opaque", "opaque + no delighting", "delight + svbsdf")
+DELIGHT_ROWS = ("no delighting", "delight", "delight, gated")
+SVBSDF_ROWS = ("diffuse input", "no delighting", "opaque", "opaque + no delighting", "defaults",
+               "delight + svbsdf, ungated", "delight + svbsdf")
 _WORSE_DB = 0.5
 
 
@@ -94,6 +97,7 @@ def evaluate(dataset, models_dir=None, *, limit: int | None = None, coarse: bool
     """
     from usdmat.capture.scan import Scan
     from usdmat.color import linear_to_srgb, srgb_to_linear
+    from usdmat.inference.confidence import blend_albedo, gate_svbsdf, load_calibration
     from usdmat.inference.delight import DelitScan, delight
     from usdmat.inference.svbsdf import estimate_svbsdf
     from usdmat.metrics import LPIPS_UNAVAILABLE, SVBSDF_KEYS, delighting_table, svbsdf_tables
@@ -107,6 +111,7 @@ def evaluate(dataset, models_dir=None, *, limit: int | None = None, coarse: bool
     dm, sm = _load("delight", models_dir), _load("svbsdf", models_dir)
     if dm is None and sm is None:
         raise ModelError(f"no delight.onnx or svbsdf.onnx found (models folder: {models_dir or 'default'})")
+    calibration = load_calibration({k: m.info for k, m in (("delight", dm), ("svbsdf", sm)) if m is not None})
     count = len(ds) if limit is None else min(limit, len(ds))
     if count == 0:
         raise InputError(f"{dataset}: the dataset has no samples")
@@ -119,6 +124,10 @@ def evaluate(dataset, models_dir=None, *, limit: int | None = None, coarse: bool
         diffuse = Scan(image=srgb_to_linear(s.diffuse), ppi=s.ppi, illumination="diffuse")
         no_delight = DelitScan.from_scan(lit, reason="evaluation baseline: no delighting")
         delit = delight(lit, model=dm, coarse=coarse) if dm is not None else None
+        w_albedo = calibration.gate("albedo").weight
+        shipped = None if delit is None else (
+            delit if w_albedo >= 1 else
+            DelitScan(albedo=blend_albedo(np.clip(lit.image, 0, 1), delit.albedo, w_albedo), ppi=lit.ppi))
         base = delighting_table(s.diffuse, s.directional, encoding="srgb")
         d_rows["no delighting"].append(base)
         record = {"index": i, "psnr_no_delighting": base["PSNR"]}
@@ -126,6 +135,9 @@ def evaluate(dataset, models_dir=None, *, limit: int | None = None, coarse: bool
             row = delighting_table(s.diffuse, linear_to_srgb(delit.albedo), encoding="srgb")
             d_rows["delight"].append(row)
             record["psnr_delight"] = row["PSNR"]
+            row = delighting_table(s.diffuse, linear_to_srgb(shipped.albedo), encoding="srgb")
+            d_rows["delight, gated"].append(row)
+            record["psnr_gated"] = row["PSNR"]
         per_sample.append(record)
         if sm is not None:
             gt = s.material
@@ -134,9 +146,16 @@ def evaluate(dataset, models_dir=None, *, limit: int | None = None, coarse: bool
             opaque = {"transmittance": np.zeros(gt.shape, np.float32), "opacity": np.ones(gt.shape, bool)}
             estimates = {"diffuse input": est_diffuse, "no delighting": est_plain,
                          "opaque + no delighting": est_plain.replace(**opaque)}
+            flat = np.zeros(gt.shape + (3,), np.float32)
+            flat[..., 2] = 1.0
+            constants = {m: np.full(gt.shape, calibration.gate(m).constant or 0.5, np.float32)
+                         for m in ("roughness", "specular")}
+            estimates["defaults"] = est_plain.replace(normal=flat, **constants, **opaque)
             if delit is not None:
                 est = estimate_svbsdf(delit, model=sm)
-                estimates |= {"delight + svbsdf": est, "opaque": est.replace(**opaque)}
+                estimates |= {"delight + svbsdf, ungated": est, "opaque": est.replace(**opaque)}
+                gated = est if shipped is delit else estimate_svbsdf(shipped, model=sm)
+                estimates["delight + svbsdf"] = gate_svbsdf(gated, calibration)
             for name, row in svbsdf_tables(gt, estimates).items():  # the ground truth is rendered once
                 s_rows[name].append(row)
         if progress:
@@ -150,16 +169,19 @@ def evaluate(dataset, models_dir=None, *, limit: int | None = None, coarse: bool
         "count": count,
         "coarse_pass": bool(coarse),
         "models": {k: m.info.to_json() for k, m in (("delight", dm), ("svbsdf", sm)) if m is not None},
+        "calibration": {"path": calibration.path, "criterion": calibration.criterion,
+                        "weights": {m: calibration.gate(m).weight for m in calibration.gates}},
         "delighting": {"rows": table(d_rows, ("PSNR", "SSIM", "dE", "FLIP", "LPIPS"))},
         "notes": {"LPIPS": LPIPS_UNAVAILABLE,
                   "means": "infinite PSNRs (identical images) and undefined correlations are left out of means"},
     }
     if dm is not None:
-        gains = [r["psnr_delight"] - r["psnr_no_delighting"] for r in per_sample
-                 if math.isfinite(r["psnr_delight"]) and math.isfinite(r["psnr_no_delighting"])]
-        result["delighting"]["psnr_gain_db"] = _mean(gains)
-        result["delighting"]["worse_than_no_delighting"] = {
-            "threshold_db": _WORSE_DB, "count": int(sum(g < -_WORSE_DB for g in gains)), "of": len(gains)}
+        for key, suffix in (("psnr_delight", ""), ("psnr_gated", "_gated")):
+            gains = [r[key] - r["psnr_no_delighting"] for r in per_sample
+                     if math.isfinite(r[key]) and math.isfinite(r["psnr_no_delighting"])]
+            result["delighting"]["psnr_gain_db" + suffix] = _mean(gains)
+            result["delighting"]["worse_than_no_delighting" + suffix] = {
+                "threshold_db": _WORSE_DB, "count": int(sum(g < -_WORSE_DB for g in gains)), "of": len(gains)}
     result["delighting"]["per_sample"] = per_sample
     if sm is not None:
         result["svbsdf"] = {"rows": table(s_rows, SVBSDF_KEYS)}
@@ -191,10 +213,11 @@ def format_tables(result: dict) -> str:
     rows = [[name, _fmt(r["PSNR"], 2), _fmt(r["SSIM"]), _fmt(r["dE"]), _fmt(r["FLIP"]), "unavailable"]
             for name, r in d["rows"].items()]
     out.append(_grid("Table 1: delighting", header, rows))
-    if "worse_than_no_delighting" in d:
-        w = d["worse_than_no_delighting"]
-        out.append(f"PSNR gain {_fmt(d['psnr_gain_db'], 2)} dB; scans made worse than no delighting by more than "
-                   f"{w['threshold_db']} dB: {w['count']} of {w['of']}")
+    for suffix, label in (("", "delight"), ("_gated", "delight, gated")):
+        if "worse_than_no_delighting" + suffix in d:
+            w = d["worse_than_no_delighting" + suffix]
+            out.append(f"{label}: PSNR gain {_fmt(d['psnr_gain_db' + suffix], 2)} dB; scans made worse than no "
+                       f"delighting by more than {w['threshold_db']} dB: {w['count']} of {w['of']}")
     out.append(f"LPIPS: {result['notes']['LPIPS']}")
     if "svbsdf" in result:
         keys = ("L1_A", "angular_N", "L1_R", "L1_S", "L1_T", "jaccard_O", "pearson_R", "pearson_S", "pearson_T",

@@ -1,0 +1,183 @@
+"""Do no harm, per map: the calibration gates (`usdmat.inference.confidence`), their fitting
+(`usdmat.train.calibrate`) and what `usdmat convert` ships with and without a calibration."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from conftest import assert_close
+from onnx_fixtures import delight_model, svbsdf_model, trust_models
+
+from usdmat import color, imageio
+from usdmat.capture.scan import Scan
+from usdmat.cli import main
+from usdmat.errors import ModelError
+from usdmat.inference.confidence import (CALIBRATION_FILE, MAP_NAMES, Calibration, MapGate, blend_albedo,
+                                         gate_svbsdf, load_calibration)
+from usdmat.material import Svbsdf
+from usdmat.pipeline import convert
+from usdmat.train.calibrate import WEIGHTS, choose_weight
+
+
+@pytest.fixture(scope="module")
+def noise_models(tmp_path_factory):
+    """Random-weight networks: their maps are noise, and no calibration vouches for them."""
+    folder = tmp_path_factory.mktemp("noise_models")
+    delight_model(folder, depth=1, convs=1, seed=11)
+    svbsdf_model(folder, depth=1, convs=1, seed=12)
+    return folder
+
+
+def _scan(h=48, w=64, seed=3):
+    rng = np.random.default_rng(seed)
+    return rng.uniform(0.1, 0.8, (h, w, 3)).astype(np.float32)
+
+
+def _texture(report, role):
+    import OpenImageIO as oiio
+
+    buf = oiio.ImageBuf(str(report.path(role)))
+    return buf.get_pixels(oiio.FLOAT)
+
+
+def test_a_model_nobody_calibrated_ships_every_default(noise_models, tmp_path):
+    image = _scan()
+    report = convert(Scan(image=image, ppi=600, source="noise.tif"), tmp_path, models_dir=noise_models, threads=1)
+    assert report.ok
+    sources = report.extra["maps"]
+    assert {m: sources[m]["source"] for m in MAP_NAMES} == {m: "default" for m in MAP_NAMES}
+    assert all(CALIBRATION_FILE in sources[m]["reason"] for m in MAP_NAMES)
+    assert "delight" not in report.extra["stages"], "an uncalibrated delighting must not even run"
+    normal = _texture(report, "normal")
+    assert_close(normal, np.broadcast_to([0.5, 0.5, 1.0], normal.shape), "uint8")  # flat, encoded n/2 + 0.5
+    assert_close(_texture(report, "roughness"), np.full(image.shape[:2] + (1,), 0.5), "uint8")
+    assert_close(_texture(report, "specular"), np.full(image.shape[:2] + (1,), 0.5), "uint8")
+    assert float(_texture(report, "transmittance").max()) == 0.0
+    assert float(_texture(report, "opacity").min()) == 1.0
+    # the albedo is the scan itself (basecolor is stored sRGB-encoded)
+    assert_close(_texture(report, "basecolor")[..., :3], color.linear_to_srgb(image), "uint8")
+    saved = json.loads(report.path("report").read_text())
+    assert saved["extra"]["maps"]["normal"]["source"] == "default"
+
+
+def test_trusted_models_ship_their_estimates(noise_models, tmp_path):
+    folder = tmp_path / "models"
+    folder.mkdir()
+    for p in noise_models.glob("*.onnx"):
+        (folder / p.name).write_bytes(p.read_bytes())
+    trust_models(folder)
+    report = convert(Scan(image=_scan(), ppi=600, source="t.tif"), tmp_path / "out", models_dir=folder, threads=1)
+    assert report.extra["stages"] == ["read", "delight", "svbsdf", "export"]
+    assert {report.extra["maps"][m]["source"] for m in MAP_NAMES} == {"estimated"}
+
+
+def test_a_calibration_for_other_weights_is_not_used(noise_models, tmp_path):
+    folder = tmp_path / "models"
+    folder.mkdir()
+    for p in noise_models.glob("*.onnx"):
+        (folder / p.name).write_bytes(p.read_bytes())
+    doc = Calibration.identity("for other weights").to_json() | {"models": {"delight": "0" * 64, "svbsdf": "1" * 64}}
+    (folder / CALIBRATION_FILE).write_text(json.dumps(doc))
+    report = convert(Scan(image=_scan(), ppi=600, source="o.tif"), tmp_path / "out", models_dir=folder, threads=1)
+    assert {report.extra["maps"][m]["source"] for m in MAP_NAMES} == {"default"}
+    assert "sha256 differs" in report.extra["maps"]["normal"]["reason"]
+
+
+def test_a_malformed_calibration_is_a_model_error(noise_models, tmp_path, capsys):
+    folder = tmp_path / "models"
+    folder.mkdir()
+    for p in noise_models.glob("*.onnx"):
+        (folder / p.name).write_bytes(p.read_bytes())
+    (folder / CALIBRATION_FILE).write_text("{not json")
+    scan = tmp_path / "s.png"
+    imageio.write_png(scan, color.linear_to_srgb(_scan()), bits=8, ppi=600)
+    code = main(["convert", str(scan), "-o", str(tmp_path / "out"), "--models", str(folder), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == ModelError.exit_code and "calibration" in err and "Traceback" not in err
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
+
+
+def test_gates_shrink_each_map_toward_its_default(rng):
+    h, w = 8, 10
+    n = rng.normal(size=(h, w, 3)).astype(np.float32)
+    n[..., 2] = np.abs(n[..., 2]) + 0.1
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    est = Svbsdf(albedo=rng.uniform(0, 1, (h, w, 3)).astype(np.float32), normal=n,
+                 roughness=np.full((h, w), 0.9, np.float32), specular=np.full((h, w), 0.1, np.float32),
+                 transmittance=np.full((h, w), 0.4, np.float32), opacity=rng.uniform(size=(h, w)) > 0.5,
+                 texel_size=1e-4)
+
+    def calib(weight, constant=0.3):
+        return Calibration(gates={m: MapGate(weight, constant if m in ("roughness", "specular") else None)
+                                  for m in MAP_NAMES})
+
+    full = gate_svbsdf(est, calib(1.0))
+    assert full is est
+    none = gate_svbsdf(est, calib(0.0))
+    assert_close(none.normal, np.broadcast_to([0, 0, 1], n.shape))
+    assert_close(none.roughness, np.full((h, w), 0.3))
+    assert float(none.transmittance.max()) == 0.0 and bool(none.opacity.all())
+    half = gate_svbsdf(est, calib(0.5))
+    assert_close(half.roughness, np.full((h, w), 0.6))  # 0.3 + 0.5 * (0.9 - 0.3)
+    assert_close(half.specular, np.full((h, w), 0.2))
+    assert_close(half.transmittance, np.full((h, w), 0.2))
+    assert_close(np.linalg.norm(half.normal, axis=-1), np.ones((h, w)))
+    # halfway in direction: the angle to flat shrinks, and the shrunk normal lies between flat and the estimate
+    assert np.all(half.normal[..., 2] >= n[..., 2] - 1e-6)
+    assert np.array_equal(half.opacity, est.opacity)  # binary: at 0.5 the estimate ships
+    scan, delit = np.zeros((4, 4, 3), np.float32), np.ones((4, 4, 3), np.float32)
+    assert_close(blend_albedo(scan, delit, 0.25), np.full((4, 4, 3), 0.25))
+
+
+def test_choose_weight_keeps_the_default_unless_every_set_gains(rng):
+    n = 200
+    truth = rng.normal(size=(n, 1))
+    noise = rng.normal(scale=2.0, size=(n, 1))  # an estimate unrelated to the truth: worse than the default 0
+    grid = np.asarray(WEIGHTS)[None, :]
+    as_scores = lambda est, t: -np.abs(t - grid * est)  # score of w * est against the truth, default w = 0
+    w, figures = choose_weight({"a": as_scores(noise, truth), "b": as_scores(noise, truth)})
+    assert w == 0.0 and all(f["gain"] == 0.0 for f in figures.values())
+    good = truth + rng.normal(scale=0.05, size=(n, 1))
+    w, figures = choose_weight({"a": as_scores(good, truth), "b": as_scores(good, truth)})
+    assert w >= 0.8 and min(f["gain"] for f in figures.values()) > 0
+    # helps one world, hurts the other at full strength: the weight kept never makes any world worse
+    w, figures = choose_weight({"helps": as_scores(good, truth), "hurts": as_scores(noise, truth)})
+    assert min(f["gain"] for f in figures.values()) >= 0.0
+    # the per-scan harm rule: a weight that makes many scans much worse is refused even if the mean gains
+    scores = np.zeros((12, len(WEIGHTS)))
+    scores[:, 1:] = 3.0
+    scores[:3, 1:] = -5.0  # 3 of 12 scans worse by 5
+    assert choose_weight({"s": scores}, harm=0.5)[0] == 0.0
+    assert choose_weight({"s": scores})[0] > 0.0
+    # a tolerance lets a set lose a little for a gain elsewhere, and no more
+    small_loss = {"gains": np.tile(np.asarray(WEIGHTS), (4, 1)), "loses": -0.2 * np.tile(np.asarray(WEIGHTS), (4, 1))}
+    assert choose_weight(small_loss)[0] == 0.0
+    assert choose_weight(small_loss, tolerance=0.1)[0] == 0.5  # 0.2 * 0.5 = 0.1 lost at most
+
+
+def test_fitted_calibration_never_loses_on_a_held_out_set(noise_models, tmp_path):
+    from usdmat.train.calibrate import fit_calibration
+
+    sets = []
+    for seed, extra in ((21, []), (22, ["--clean"])):
+        out = tmp_path / f"set{seed}"
+        assert main(["synth", "-o", str(out), "--count", "3", "--size", "48", "--seed", str(seed), "--pool",
+                     "none", "--ppi", "600", "--quiet", *extra]) == 0
+        sets.append(out)
+    calibration = fit_calibration(sets, noise_models)
+    for m in MAP_NAMES:
+        g = calibration.gate(m)
+        assert set(g.held_out) == {"set21", "set22"}
+        assert min(f["gain"] for f in g.held_out.values()) >= 0.0, (m, g.held_out)
+        if g.weight == 0:
+            assert g.source == "default"
+    infos = {k: type("Info", (), {"sha256": v, "path": str(noise_models / f"{k}.onnx")})()
+             for k, v in calibration.models.items()}
+    (noise_models / CALIBRATION_FILE).write_text(calibration.dumps())
+    try:
+        loaded = load_calibration(infos)
+        assert {m: loaded.gate(m).weight for m in MAP_NAMES} == {m: calibration.gate(m).weight for m in MAP_NAMES}
+    finally:
+        (noise_models / CALIBRATION_FILE).unlink()

@@ -1,0 +1,263 @@
+"""Do no harm, per map: ship an estimated map only as far as held-out data shows it beats its constant default.
+
+Every map an estimator makes has an honest fallback that needs no model: the scan itself as albedo ("no
+delighting"), the flat normal, constant roughness and specular, T = 0 and O = 1 (no holes). A *calibration*
+(``calibration.json`` beside the ONNX models, written by ``usdmat calibrate``) records, for each map, the shrink
+weight ``w`` in [0, 1] that did best against that default on held-out scans:
+
+- albedo: ``scan + w * (delit - scan)`` (linear light)
+- normal: ``normalize((1 - w) * flat + w * n)``
+- roughness, specular: ``c + w * (x - c)`` with the calibrated constant ``c``
+- transmittance: ``w * T``
+- opacity (binary): the estimate when ``w >= 0.5``, else all opaque
+
+``w`` is the best weight that loses against the default on no held-out dataset, so a map that helps on average
+but hurts one kind of material (say, T on opaque sheets) is shrunk or not shipped; ``w = 0`` means the default
+ships and the map is reported as "default". A calibration belongs to the exact model files it was fitted for
+(their sha256): with none, or one for other files, every estimated map falls back to its default.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from usdmat.errors import ModelError
+
+__all__ = [
+    "CALIBRATION_FILE",
+    "CALIBRATION_SCHEMA",
+    "MAP_NAMES",
+    "SOURCES",
+    "UNCALIBRATED_CONSTANT",
+    "Calibration",
+    "MapGate",
+    "blend_albedo",
+    "gate_svbsdf",
+    "load_calibration",
+    "map_provenance",
+]
+
+CALIBRATION_FILE = "calibration.json"
+CALIBRATION_SCHEMA = "usdmat.calibration/1"
+MAP_NAMES = ("albedo", "normal", "roughness", "specular", "transmittance", "opacity")
+#: where a shipped map came from (report.json ``extra.maps.<map>.source``)
+SOURCES = ("measured", "estimated", "default")
+#: roughness / specular constant when no calibration supplies one (the naive UMat-like baseline)
+UNCALIBRATED_CONSTANT = 0.5
+_BAND = 512
+
+
+@dataclass(frozen=True)
+class MapGate:
+    """How far one estimated map is trusted.
+
+    Parameters
+    ----------
+    weight : float in [0, 1]
+        Shrink weight toward the default (0: the default ships, 1: the estimate as the network made it).
+    constant : float or None
+        The default's value for roughness / specular (None for the other maps, whose default is fixed).
+    held_out : dict
+        What the calibration measured: per dataset, the default's error, the gated estimate's, and the gain.
+    reason : str
+        One line for the report.
+    """
+
+    weight: float
+    constant: float | None = None
+    held_out: dict = field(default_factory=dict)
+    reason: str = ""
+
+    def __post_init__(self):
+        if not (0.0 <= float(self.weight) <= 1.0):
+            raise ValueError(f"gate weight must be in [0, 1], got {self.weight!r}")
+
+    @property
+    def source(self) -> str:
+        """"estimated" when any of the estimate ships, else "default"."""
+        return "estimated" if self.weight > 0 else "default"
+
+    def to_json(self) -> dict:
+        return {"weight": float(self.weight), "constant": self.constant, "held_out": self.held_out,
+                "reason": self.reason}
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Per-map gates for one pair of model files.
+
+    Parameters
+    ----------
+    gates : {map name: MapGate}, every name of :data:`MAP_NAMES`
+    models : {"delight" | "svbsdf": sha256} of the files the calibration was fitted for
+    datasets : list of str, the held-out datasets used
+    criterion : str, how the weights were chosen
+    path : str or None, the file it was read from
+    """
+
+    gates: dict
+    models: dict = field(default_factory=dict)
+    datasets: tuple = ()
+    criterion: str = ""
+    path: str | None = None
+
+    def __post_init__(self):
+        missing = [m for m in MAP_NAMES if m not in self.gates]
+        if missing:
+            raise ValueError(f"calibration lacks gates for {', '.join(missing)}")
+
+    def gate(self, name: str) -> MapGate:
+        return self.gates[name]
+
+    @classmethod
+    def uncalibrated(cls, reason: str) -> Calibration:
+        """Every map at its default: what ships when no calibration vouches for the models."""
+        gates = {m: MapGate(0.0, UNCALIBRATED_CONSTANT if m in ("roughness", "specular") else None, {}, reason)
+                 for m in MAP_NAMES}
+        return cls(gates=gates, criterion="none: " + reason)
+
+    @classmethod
+    def identity(cls, reason: str = "trusted as is") -> Calibration:
+        """Every estimated map at full weight (for callers that gate elsewhere, and for tests)."""
+        gates = {m: MapGate(1.0, UNCALIBRATED_CONSTANT if m in ("roughness", "specular") else None, {}, reason)
+                 for m in MAP_NAMES}
+        return cls(gates=gates, criterion="identity: " + reason)
+
+    def to_json(self) -> dict:
+        return {"schema": CALIBRATION_SCHEMA, "models": dict(self.models), "datasets": list(self.datasets),
+                "criterion": self.criterion, "maps": {m: self.gates[m].to_json() for m in MAP_NAMES}}
+
+    def dumps(self) -> str:
+        return json.dumps(self.to_json(), indent=1) + "\n"
+
+    @classmethod
+    def from_json(cls, doc: dict, path: str | None = None) -> Calibration:
+        if not isinstance(doc, dict) or doc.get("schema") != CALIBRATION_SCHEMA:
+            raise ModelError(f"{path or 'calibration'}: not a {CALIBRATION_SCHEMA} document")
+        try:
+            gates = {m: MapGate(float(g["weight"]), None if g.get("constant") is None else float(g["constant"]),
+                                dict(g.get("held_out") or {}), str(g.get("reason", "")))
+                     for m, g in doc["maps"].items() if m in MAP_NAMES}
+            return cls(gates=gates, models={str(k): str(v) for k, v in doc.get("models", {}).items()},
+                       datasets=tuple(doc.get("datasets", ())), criterion=str(doc.get("criterion", "")), path=path)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ModelError(f"{path or 'calibration'}: invalid calibration ({exc})") from None
+
+
+def load_calibration(model_infos: dict, folder=None) -> Calibration:
+    """The calibration for these model files, or :meth:`Calibration.uncalibrated` when there is none.
+
+    Parameters
+    ----------
+    model_infos : {"delight" | "svbsdf": ModelInfo} of the models that will run (their ``path`` and ``sha256``)
+    folder : where to look for ``calibration.json``; default the folder of the svbsdf model (else the delight one)
+
+    A calibration whose recorded sha256 differs from a model that will run is not used: it vouches for other
+    weights. A malformed file is a ModelError (a broken installation, not a reason to guess).
+    """
+    if folder is None:
+        info = model_infos.get("svbsdf") or model_infos.get("delight")
+        if info is None:
+            return Calibration.uncalibrated("no models")
+        folder = Path(info.path).parent
+    path = Path(folder) / CALIBRATION_FILE
+    if not path.is_file():
+        return Calibration.uncalibrated(f"no {CALIBRATION_FILE} beside the models (run `usdmat calibrate`)")
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ModelError(f"{path}: cannot read the calibration ({exc})") from None
+    calibration = Calibration.from_json(doc, str(path))
+    for kind, info in model_infos.items():
+        if info is not None and calibration.models.get(kind) != info.sha256:
+            return Calibration.uncalibrated(f"{path} was fitted for other {kind} weights (sha256 differs)")
+    return calibration
+
+
+def blend_albedo(scan: np.ndarray, delit: np.ndarray, weight: float) -> np.ndarray:
+    """``scan + weight * (delit - scan)`` in row bands, written into a new array.
+
+    Parameters
+    ----------
+    scan, delit : (H, W, 3) float32, linear
+    weight : float in [0, 1]
+    """
+    if weight >= 1.0:
+        return delit
+    out = np.empty_like(delit, dtype=np.float32)
+    for r0 in range(0, delit.shape[0], _BAND):
+        s, d = scan[r0:r0 + _BAND], delit[r0:r0 + _BAND]
+        np.subtract(d, s, out=out[r0:r0 + _BAND])
+        out[r0:r0 + _BAND] *= np.float32(weight)
+        out[r0:r0 + _BAND] += s
+    return out
+
+
+def _shrink_normal(normal: np.ndarray, weight: float) -> np.ndarray:
+    if weight >= 1.0:
+        return normal
+    out = np.empty_like(normal, dtype=np.float32)
+    for r0 in range(0, normal.shape[0], _BAND):
+        band = normal[r0:r0 + _BAND] * np.float32(weight)
+        band[..., 2] += np.float32(1.0 - weight)
+        band /= np.linalg.norm(band, axis=-1, keepdims=True)  # z > 0 for z >= 0 inputs, so never zero
+        out[r0:r0 + _BAND] = band
+    return out
+
+
+def gate_svbsdf(svbsdf, calibration: Calibration):
+    """Apply the gates of every map but the albedo (gated before M_BSDF runs, see :func:`blend_albedo`).
+
+    Parameters
+    ----------
+    svbsdf : usdmat.Svbsdf, as the network estimated it
+    calibration : Calibration
+
+    Returns
+    -------
+    Svbsdf with the gated maps; its metadata is unchanged.
+    """
+    shape = svbsdf.shape
+    changes = {}
+    g = calibration.gate("normal")
+    if g.weight < 1.0:
+        changes["normal"] = _shrink_normal(svbsdf.normal, g.weight)
+    for name in ("roughness", "specular"):
+        g = calibration.gate(name)
+        if g.weight < 1.0:
+            c = np.float32(UNCALIBRATED_CONSTANT if g.constant is None else g.constant)
+            changes[name] = (c + np.float32(g.weight) * (getattr(svbsdf, name) - c)).astype(np.float32)
+    g = calibration.gate("transmittance")
+    if g.weight < 1.0:
+        changes["transmittance"] = (svbsdf.transmittance * np.float32(g.weight)).astype(np.float32)
+    if calibration.gate("opacity").weight < 0.5:
+        changes["opacity"] = np.ones(shape, bool)
+    return svbsdf.replace(**changes) if changes else svbsdf
+
+
+def map_provenance(calibration: Calibration, *, delighted: bool) -> dict:
+    """report.json's ``extra.maps``: per map its source, confidence (the shrink weight) and why.
+
+    `delighted` is False for a diffuse (dual-lamp) scan, whose albedo is the scan itself.
+    """
+    out = {}
+    for name in MAP_NAMES:
+        g = calibration.gate(name)
+        weight = float(g.weight)
+        if name == "opacity":
+            weight = 1.0 if weight >= 0.5 else 0.0
+        entry = {"source": "estimated" if weight > 0 else "default", "confidence": weight, "reason": g.reason}
+        if name == "albedo" and not delighted:
+            # a dual-lamp scan lights the sample from both sides: the scan is the albedo, no network involved
+            entry = {"source": "measured", "confidence": 1.0,
+                     "reason": "diffuse (dual-lamp) scan used as the albedo: no delighting needed"}
+        if name in ("roughness", "specular"):
+            entry["constant"] = UNCALIBRATED_CONSTANT if g.constant is None else float(g.constant)
+        if calibration.path:
+            entry["calibration"] = calibration.path
+        out[name] = entry
+    return out

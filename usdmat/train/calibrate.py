@@ -1,0 +1,198 @@
+"""`usdmat calibrate`: fit the per-map do-no-harm gates of :mod:`usdmat.inference.confidence` on held-out data.
+
+For every map the pipeline estimates, the estimate is shrunk toward its constant default by a weight ``w`` on a
+grid of 0, 0.1, ..., 1, and each held-out scan is scored at every ``w`` against its ground truth (albedo: PSNR
+against the diffuse scan I_d; normal: mean angle; roughness, specular, transmittance: L1; opacity: Jaccard).
+The weight kept has the largest mean (over datasets) of the per-dataset mean gains over the default, among the
+weights that lose on no dataset; when none gains, ``w = 0`` and the default ships. The albedo is allowed to lose
+up to 0.3 dB on a dataset (the tolerance asked of delighting on scans that need none: any change to an
+already-unshaded scan costs something), and a weight is refused when it makes more than one scan in twelve of
+any dataset worse than the scan itself by more than 0.5 dB.
+
+The albedo gate is fitted first, and M_BSDF is then scored on the gated albedo it will see in `usdmat convert`.
+Runs without PyTorch (onnxruntime only), like `usdmat eval`.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from usdmat.errors import InputError, ModelError
+
+__all__ = ["WEIGHTS", "choose_weight", "fit_calibration"]
+
+WEIGHTS = tuple(round(0.1 * i, 1) for i in range(11))
+_HARM_DB = 0.5
+_ALBEDO_TOLERANCE_DB = 0.3
+_HARM_FRACTION = 1.0 / 12.0
+_PSNR_CAP = 100.0
+
+
+def choose_weight(scores: dict, *, tolerance: float = 0.0, harm: float | None = None,
+                  harm_fraction: float = _HARM_FRACTION) -> tuple:
+    """The shrink weight with the best mean gain over the default (``w = 0``) that loses on no dataset.
+
+    Parameters
+    ----------
+    scores : {dataset: (N, len(WEIGHTS)) array}, higher is better, column 0 is the default
+    tolerance : float
+        A dataset "loses" when its mean gain is below ``-tolerance`` (score units).
+    harm : float or None
+        Refuse a weight that makes more than `harm_fraction` of a dataset's samples worse than the default by
+        more than `harm` (in score units).
+
+    Returns
+    -------
+    (weight, {dataset: {"default", "gated", "full", "gain"}}) with the means at w = 0, the chosen w and w = 1.
+    """
+    best_w, best_gain = 0, 0.0
+    for j in range(1, len(WEIGHTS)):
+        gains = []
+        allowed = True
+        for s in scores.values():
+            delta = s[:, j] - s[:, 0]
+            gains.append(float(delta.mean()))
+            if harm is not None and float(np.mean(delta < -harm)) > harm_fraction:
+                allowed = False
+        mean = float(np.mean(gains))
+        if allowed and min(gains) >= -tolerance and mean > best_gain + 1e-9:
+            best_w, best_gain = j, mean
+    figures = {name: {"default": float(s[:, 0].mean()), "gated": float(s[:, best_w].mean()),
+                      "full": float(s[:, -1].mean()), "gain": float((s[:, best_w] - s[:, 0]).mean())}
+               for name, s in scores.items()}
+    return WEIGHTS[best_w], figures
+
+
+def _psnr_srgb(reference_srgb: np.ndarray, test_linear: np.ndarray) -> float:
+    from usdmat.color import linear_to_srgb
+    from usdmat.metrics.image import psnr
+
+    value = psnr(reference_srgb, np.clip(linear_to_srgb(np.clip(test_linear, 0, 1)), 0, 1))
+    return min(float(value), _PSNR_CAP) if math.isfinite(value) else _PSNR_CAP
+
+
+def _reason(name: str, weight: float, figures: dict, unit: str) -> str:
+    if weight == 0:
+        worst = min(figures.items(), key=lambda kv: kv[1]["full"] - kv[1]["default"])
+        return (f"default: the estimate did not beat it on every held-out set (on {worst[0]}, full estimate "
+                f"{worst[1]['full'] - worst[1]['default']:+.3g} {unit})")
+    gains = ", ".join(f"{k} {v['gain']:+.3g}" for k, v in figures.items())
+    return f"estimated at weight {weight:g}: held-out gain over the default {gains} ({unit})"
+
+
+def fit_calibration(datasets, models_dir=None, *, limit: int | None = None, coarse: bool = True,
+                    progress=None):
+    """Fit a :class:`usdmat.inference.confidence.Calibration` for the models in `models_dir`.
+
+    Parameters
+    ----------
+    datasets : list of folders in the synth layout (held out from training); each is one "world" whose mean gain
+        must be positive
+    models_dir : folder with delight.onnx and svbsdf.onnx (default: see `usdmat.inference.registry`)
+    limit : use the first `limit` samples of each dataset
+    coarse : run delighting's coarse pass, as `usdmat convert` does by default
+    progress : callable(done, total)
+
+    Returns
+    -------
+    Calibration (not yet written; see :meth:`Calibration.dumps`)
+    """
+    from usdmat.capture.scan import Scan
+    from usdmat.color import srgb_to_linear
+    from usdmat.inference.confidence import (MAP_NAMES, Calibration, MapGate, _shrink_normal, blend_albedo)
+    from usdmat.inference.delight import DelitScan, delight
+    from usdmat.inference.registry import load_model
+    from usdmat.inference.svbsdf import estimate_svbsdf
+    from usdmat.metrics import maps
+    from usdmat.synth.dataset import SynthDataset
+
+    if not datasets:
+        raise InputError("calibrate needs at least one held-out dataset")
+    dm = load_model("delight", models_dir=models_dir)
+    sm = load_model("svbsdf", models_dir=models_dir)
+    sets = {}
+    for folder in datasets:
+        try:
+            ds = SynthDataset(folder)
+        except (FileNotFoundError, NotADirectoryError) as exc:
+            raise InputError(f"{folder}: not a dataset folder in the synth layout ({exc})") from None
+        name = Path(folder).name
+        if name in sets:
+            raise InputError(f"two datasets are named {name!r}; give each held-out set its own folder name")
+        count = len(ds) if limit is None else min(limit, len(ds))
+        if count == 0:
+            raise InputError(f"{folder}: the dataset has no samples")
+        sets[name] = (ds, count)
+    total = 2 * sum(c for _, c in sets.values())
+    done = 0
+
+    # pass 1: delighting, scored at every albedo weight; keep what pass 2 needs
+    cache = {}
+    albedo_scores = {}
+    truth_r, truth_s = [], []
+    for name, (ds, count) in sets.items():
+        rows = []
+        for i in range(count):
+            s = ds[i]
+            lit = Scan(image=srgb_to_linear(s.directional), ppi=s.ppi, illumination="directional")
+            delit = delight(lit, model=dm, coarse=coarse)
+            lit_img = np.clip(lit.image, 0.0, 1.0)
+            rows.append([_psnr_srgb(s.diffuse, blend_albedo(lit_img, delit.albedo, w)) for w in WEIGHTS])
+            cache[(name, i)] = (lit, delit)
+            gt = s.material
+            truth_r.append(gt.roughness[::4, ::4].ravel())
+            truth_s.append(gt.specular[::4, ::4].ravel())
+            done += 1
+            if progress:
+                progress(done, total)
+        albedo_scores[name] = np.asarray(rows, np.float64)
+    w_albedo, fig_albedo = choose_weight(albedo_scores, tolerance=_ALBEDO_TOLERANCE_DB, harm=_HARM_DB)
+    # the L1-optimal constants for the defaults of roughness and specular
+    constants = {"roughness": float(np.median(np.concatenate(truth_r))),
+                 "specular": float(np.median(np.concatenate(truth_s)))}
+
+    # pass 2: M_BSDF on the gated albedo, every other map scored at every weight
+    scores = {m: {} for m in MAP_NAMES if m != "albedo"}
+    for name, (ds, count) in sets.items():
+        rows = {m: [] for m in scores}
+        for i in range(count):
+            s = ds[i]
+            lit, delit = cache.pop((name, i))
+            if w_albedo == 0:
+                delit = DelitScan.from_scan(lit)
+            elif w_albedo < 1:
+                delit = DelitScan(albedo=blend_albedo(np.clip(lit.image, 0, 1), delit.albedo, w_albedo), ppi=lit.ppi)
+            est = estimate_svbsdf(delit, model=sm)
+            gt = s.material
+            rows["normal"].append([-maps.angular_error(gt.normal, _shrink_normal(est.normal, w)) for w in WEIGHTS])
+            for m in ("roughness", "specular"):
+                c = constants[m]
+                rows[m].append([-maps.l1(getattr(gt, m), c + w * (getattr(est, m) - c)) for w in WEIGHTS])
+            rows["transmittance"].append([-maps.l1(gt.transmittance, w * est.transmittance) for w in WEIGHTS])
+            opaque = np.ones(gt.shape, bool)
+            rows["opacity"].append([maps.jaccard(gt.opacity, est.opacity if w >= 0.5 else opaque)
+                                    for w in WEIGHTS])
+            done += 1
+            if progress:
+                progress(done, total)
+        for m in scores:
+            scores[m][name] = np.asarray(rows[m], np.float64)
+
+    units = {"albedo": "dB PSNR", "normal": "-deg", "roughness": "-L1", "specular": "-L1",
+             "transmittance": "-L1", "opacity": "Jaccard"}
+    gates = {"albedo": MapGate(w_albedo, None, fig_albedo, _reason("albedo", w_albedo, fig_albedo, units["albedo"]))}
+    for m, per_set in scores.items():
+        w, figures = choose_weight(per_set)
+        if m == "opacity" and 0 < w < 0.5:
+            w = 0.0  # opacity is binary: below 0.5 it is the default
+        gates[m] = MapGate(w, constants.get(m), figures, _reason(m, w, figures, units[m]))
+    return Calibration(
+        gates=gates, models={"delight": dm.info.sha256, "svbsdf": sm.info.sha256},
+        datasets=tuple(str(Path(f)) for f in datasets),
+        criterion=("per map, the weight on 0, 0.1, ..., 1 with the best mean gain over the default that loses on no "
+                   "held-out set (albedo: may lose up to 0.3 dB on a set, and at most 1 in 12 scans of any set may be "
+                   "worse by > 0.5 dB)"))
+
