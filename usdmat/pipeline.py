@@ -32,6 +32,10 @@ ILLUMINATION_CHOICES = ("auto", "directional", "diffuse")
 PROFILES = ("arkit", "full")
 SHADINGS = ("openpbr", "standard_surface")
 GEOMETRIES = ("plane", "sphere", "cloth", "roll")
+#: Planning figure for the memory a conversion needs per pixel of the larger of the scan and its image at the
+#: models' resolution: about eight float32 RGB copies (scan, delit scan, network inputs and outputs, maps, textures).
+#: The benchmark's 22 MP scan peaks near 2.2 GB, i.e. ~100 bytes per pixel including the libraries.
+CONVERT_BYTES_PER_PIXEL = 96
 
 
 def _choice(name: str, value, allowed) -> None:
@@ -40,10 +44,11 @@ def _choice(name: str, value, allowed) -> None:
 
 
 def default_name(source) -> str:
-    """An asset name from a scan's file name: letters, digits and underscores, not starting with a digit."""
+    """An asset name from a scan's file name: at most 128 letters, digits and underscores, not starting with a digit."""
     stem = Path(str(source)).stem if source else "material"
     name = re.sub(r"[^A-Za-z0-9_]", "_", stem).strip("_") or "material"
-    return f"m_{name}" if name[0].isdigit() else name
+    name = f"m_{name}" if name[0].isdigit() else name
+    return name[:128]  # the longest asset name (usdmat.export.check_asset_name)
 
 
 def decide_illumination(scan, requested: str = "auto") -> dict:
@@ -109,6 +114,57 @@ def _cleanup(asset_dir: Path, existed: bool, created_dirs: list[Path], started: 
             break
 
 
+def _check_scan_path(source: str) -> None:
+    try:
+        if Path(source).is_dir():
+            raise InputError(f"{source}: is a folder, not a scan file (`usdmat batch` converts a folder of scans)")
+        if not Path(source).is_file():
+            raise InputError(f"{source}: no such scan file")
+    except OSError as exc:  # e.g. a name longer than the file system allows
+        raise InputError(f"{source}: cannot read the scan file: {exc.strerror or exc}") from exc
+
+
+def _check_target(out_dir: Path, name: str) -> None:
+    """Fail before inference when OUT/NAME cannot be written (a file or a link in the way, a name too long)."""
+    from usdmat.errors import ExportError
+
+    target = out_dir / name
+    try:
+        if out_dir.exists() and not out_dir.is_dir():
+            raise ExportError(f"{out_dir}: the output folder is a file; choose a folder with -o")
+        if target.is_symlink():
+            raise ExportError(f"{target}: is a symbolic link (to {os.readlink(target)}); usdmat does not replace or "
+                              "write through links: remove it or choose another --name")
+        if target.exists() and not target.is_dir():
+            raise ExportError(f"{target}: is a file; usdmat replaces only an asset folder: remove it or choose "
+                              "another --name")
+    except OSError as exc:
+        raise ExportError(f"{target}: cannot be written: {exc.strerror or exc}") from exc
+
+
+def _check_memory(shape, ppi: float, models) -> None:
+    """Refuse, before any pixel is decoded, a conversion that would not fit in memory (see CONVERT_BYTES_PER_PIXEL).
+
+    The networks run at the resolution of their `ppi_range`, so a low-PPI scan is upsampled first: that image, not
+    the file, can be what is too large.
+    """
+    from usdmat import imageio
+    from usdmat.inference.resample import resampled_shape, target_ppi
+
+    h, w = shape
+    pixels, what = h * w, f"converting {w}x{h} pixels"
+    for model in models:
+        if model is None:
+            continue
+        work = target_ppi(ppi, model.info.ppi_range)
+        if work is not None:
+            wh, ww = resampled_shape(shape, ppi, work)
+            if wh * ww > pixels:
+                pixels, what = wh * ww, f"converting {w}x{h} pixels at {ppi:g} PPI (resampled to {ww}x{wh} at " \
+                                        f"{work:g} PPI for the {model.info.kind} model)"
+    imageio.check_memory(pixels * CONVERT_BYTES_PER_PIXEL, what)
+
+
 def _make_dirs(folder: Path) -> list[Path]:
     created = []
     for p in reversed([folder, *folder.parents]):
@@ -137,7 +193,8 @@ def convert(path_or_scan, out_dir, *, name=None, ppi=None, illumination="auto", 
     name : str or None
         Asset name; default from the file name (see :func:`default_name`).
     ppi : float or None
-        Scan resolution; overrides the file's metadata (required when the file records none).
+        Scan resolution; overrides the file's metadata (required when the file records none). Either must lie in
+        `usdmat.imageio.PPI_RANGE`.
     illumination : {"auto", "directional", "diffuse"}
         See :func:`decide_illumination`; diffuse scans skip delighting.
     profile, shading, geometry, max_texture, exr
@@ -164,9 +221,13 @@ def convert(path_or_scan, out_dir, *, name=None, ppi=None, illumination="auto", 
     Raises
     ------
     InputError, ModelError, ExportError
-        With a message that says what to change. Nothing is left in `out_dir` on any failure or interruption.
+        With a message that says what to change. Nothing is left in `out_dir` on any failure or interruption;
+        temporaries of a killed earlier run of the same asset are removed (`usdmat.imageio.atomic.sweep_stale`).
+        A scan too large for `usdmat.imageio.memory_budget` is refused before it is decoded.
     """
+    from usdmat import imageio
     from usdmat.capture.scan import Scan, read_scan
+    from usdmat.export import check_asset_name
     from usdmat.inference.delight import DelitScan, delight
     from usdmat.inference.registry import load_model
     from usdmat.inference.session import choose_providers, default_threads
@@ -182,10 +243,18 @@ def convert(path_or_scan, out_dir, *, name=None, ppi=None, illumination="auto", 
         raise InputError(f"max_texture must be a positive whole number of pixels, got {max_texture!r}")
     if threads is not None and (int(threads) != threads or threads < 1):
         raise InputError(f"threads must be a positive whole number, got {threads!r}")
-    if ppi is not None and not (float(ppi) > 0):
-        raise InputError(f"ppi must be positive, got {ppi!r}")
+    if ppi is not None:
+        ppi = imageio.check_ppi(ppi, "--ppi")
     if name is not None and not str(name).strip():
         raise InputError("name must not be empty")
+    if isinstance(path_or_scan, Scan):
+        source = path_or_scan.source
+    else:
+        source = os.fspath(path_or_scan)
+        _check_scan_path(source)
+    name = check_asset_name(str(name) if name is not None else default_name(source))
+    out_dir = Path(out_dir).expanduser().resolve()
+    _check_target(out_dir, name)
     threads = int(threads) if threads is not None else default_threads()
     timings: dict[str, float] = {}
     stages: list[str] = []
@@ -206,16 +275,17 @@ def convert(path_or_scan, out_dir, *, name=None, ppi=None, illumination="auto", 
     _notify(progress, "read", 0, 1)
     if isinstance(path_or_scan, Scan):
         scan = path_or_scan if ppi is None else replace(path_or_scan, ppi=float(ppi))
-        source = scan.source
+        imageio.check_ppi(scan.ppi, "Scan.ppi")
+        _check_memory(scan.shape, scan.ppi, [delight_model, svbsdf_model])
     else:
-        source = os.fspath(path_or_scan)
-        if not Path(source).is_file():
-            raise InputError(f"{source}: no such scan file")
+        header = imageio.read_header(source)
+        if ppi is not None or header.ppi:  # without either, read_scan says that --ppi is needed
+            work_ppi = ppi if ppi is not None else imageio.check_ppi(header.ppi, f"{source}: the recorded resolution")
+            _check_memory((header.height, header.width), work_ppi, [delight_model, svbsdf_model])
         scan = read_scan(source, ppi=ppi)
     stages.append("read")
     timings["read"] = time.perf_counter() - t0
     _notify(progress, "read", 1, 1)
-    name = str(name) if name is not None else default_name(source)
     decision = decide_illumination(scan, illumination)
 
     if decision["illumination"] == "directional":
@@ -258,7 +328,6 @@ def convert(path_or_scan, out_dir, *, name=None, ppi=None, illumination="auto", 
                   "ppi": scan_record["ppi"],
                   "models": {k: {"version": v["version"], "sha256": v["sha256"]} for k, v in models.items()}}
 
-    out_dir = Path(out_dir).expanduser().resolve()
     asset_dir = out_dir / name
     existed = asset_dir.exists()
     created: list[Path] = []

@@ -66,19 +66,30 @@ class Scan:
         return 0.0254 / self.ppi
 
 
+def _scan_ppi(path, recorded, ppi, default_ppi) -> float:
+    # checked on the header, so an implausible resolution is refused before the pixels are decoded
+    from usdmat import imageio
+
+    if ppi is not None:
+        return imageio.check_ppi(ppi, "--ppi")
+    if recorded:
+        return imageio.check_ppi(recorded, f"{path}: the resolution the file records (pass --ppi to override it)")
+    if default_ppi is None:
+        raise InputError(f"{path}: the file records no resolution; pass the scan's PPI (--ppi)")
+    return imageio.check_ppi(default_ppi, "default_ppi")
+
+
 def read_scan(path, *, ppi: float | None = None, illumination: str = "unknown", default_ppi: float | None = None) -> Scan:
     """Read a scan file (TIFF/PNG/JPEG/EXR) into a linear `Scan`.
 
     The PPI comes from `ppi` when given, else from the file's resolution metadata, else `default_ppi`;
-    with none of these an `InputError` asks for `--ppi`.
+    with none of these an `InputError` asks for `--ppi`, and one outside `usdmat.imageio.PPI_RANGE` is refused.
     """
     from usdmat import imageio
 
+    resolved = _scan_ppi(path, imageio.read_header(path).ppi, ppi, default_ppi)
     data = imageio.read_image(path, channels="rgb")
     linear = imageio.to_linear(data)
-    resolved = ppi if ppi is not None else (data.ppi if data.ppi else default_ppi)
-    if resolved is None:
-        raise InputError(f"{path}: the file records no resolution; pass the scan's PPI (--ppi)")
     return Scan(
         image=linear,
         ppi=float(resolved),

@@ -26,6 +26,7 @@ __all__ = [
     "ENTRY_POINT_GROUP",
     "ExportOptions",
     "available_exporters",
+    "check_asset_name",
     "export_asset",
     "get_exporter",
 ]
@@ -113,14 +114,28 @@ def get_exporter(name: str):
     return exporter
 
 
+def check_asset_name(name) -> str:
+    """Return `name` when it can name an asset folder, its files and (made an identifier) its USD prim.
+
+    Raises
+    ------
+    InputError
+        Not 1-128 ASCII letters, digits, '_', '-' or '.', or starting with '.' or '-' (a hidden file, an option).
+    """
+    if not isinstance(name, str) or not _NAME.match(name) or name in (".", ".."):
+        shown = repr(name) if not isinstance(name, str) or len(name) <= 40 else \
+            f"{name[:40]!r}... ({len(name)} characters)"
+        raise InputError(f"asset name {shown}: use 1-128 ASCII letters, digits, '_', '-' or '.', not starting with "
+                         "'.' or '-' (it names a folder, files and the USD prim)")
+    return name
+
+
 def _check_options(name, formats, shading, profile, geometry, bits) -> None:
     from usdmat.export.geometry import SHAPES
     from usdmat.export.mtlx import SHADINGS
     from usdmat.export.usdz import PROFILES
 
-    if not isinstance(name, str) or not _NAME.match(name) or name in (".", ".."):
-        raise InputError(f"asset name {name!r}: use 1-128 letters, digits, '_', '-' or '.', not starting with "
-                         "'.' or '-' (it names a folder, files and the USD prim)")
+    check_asset_name(name)
     for value, allowed, what in ((shading, SHADINGS, "shading"), (profile, PROFILES, "profile"),
                                  (geometry, SHAPES, "geometry")):
         if value not in allowed:
@@ -278,7 +293,7 @@ def export_asset(svbsdf, out_dir, name: str, *, formats=DEFAULT_FORMATS, shading
             **notes,
             **dict(report_extra or {}),
         }
-        report = AssetReport(name=name, asset_dir=str(final.resolve()), files=files, timings=timings,
+        report = AssetReport(name=name, asset_dir=str(out.resolve() / name), files=files, timings=timings,
                              validation=validation, models=dict(prov.get("models") or {}), extra=extra)
         (tmp / REPORT_FILE).write_text(report.dumps(), encoding="utf-8")
     return report

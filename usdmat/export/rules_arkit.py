@@ -2,8 +2,9 @@
 
 `UsdUtils.ComplianceChecker` (pxr/usd/usdUtils/complianceChecker.py, removed after usd-core 26.5) held the ARKit rule
 set; `pxr.UsdValidation` ported only its structural rules. This module ports the ARKit ones that matter for the consumer
-package usdmat writes (ARCHITECTURE section 4), plus a stdlib reading of the zip layout for packages that usd-core
-cannot even open (a compressed root layer makes `Usd.Stage.Open` fail, so no validator runs on it).
+package usdmat writes (ARCHITECTURE section 4), plus a stdlib reading of the zip layout of every package: usd-core
+cannot even open some (a compressed root layer makes `Usd.Stage.Open` fail, so no validator runs on it), and reads
+others whose zip directory is forged.
 
 Each rule returns a list of :class:`~usdmat.export.validate.Finding`; nothing here prints or raises for a bad asset.
 """
@@ -54,10 +55,21 @@ def _extension(name: str) -> str:
     return PurePosixPath(name).suffix.lower().lstrip(".")
 
 
-def _data_offset(handle, info: zipfile.ZipInfo) -> int:
-    """Offset of an entry's data: the local header's extra field may differ from the central directory's."""
+def _local_header(handle, info: zipfile.ZipInfo, size: int):
+    """The fields of an entry's local header, or None when there is none where the directory says."""
+    if info.header_offset + _LOCAL_HEADER.size > size:
+        return None
     handle.seek(info.header_offset)
     fields = _LOCAL_HEADER.unpack(handle.read(_LOCAL_HEADER.size))
+    return fields if fields[0] == b"PK\x03\x04" else None
+
+
+def _data_offset(handle, info: zipfile.ZipInfo) -> int:
+    """Offset of an entry's data: the local header's extra field may differ from the central directory's."""
+    size = handle.seek(0, 2)
+    fields = _local_header(handle, info, size)
+    if fields is None:
+        return -1
     return info.header_offset + _LOCAL_HEADER.size + fields[9] + fields[10]
 
 
@@ -66,22 +78,91 @@ def _entries(path: Path) -> list[tuple[zipfile.ZipInfo, int]]:
         return [(info, _data_offset(handle, info)) for info in archive.infolist()]
 
 
-def package_layout_rules(path: Path) -> list[Finding]:
-    """Compression, encryption and 64-byte alignment of every entry, read with the standard library.
+def _unsafe_name(name: str) -> str | None:
+    """Why an entry name could write outside the folder it is extracted to (zip slip), or None."""
+    if name.startswith(("/", "\\")) or (len(name) > 1 and name[1] == ":"):
+        return "is an absolute path"
+    if "\\" in name:
+        return "contains a backslash (a folder separator on Windows)"
+    if ".." in PurePosixPath(name).parts:
+        return "climbs out of the package with '..'"
+    return None
 
-    The same rules as ComplianceChecker.CompressionChecker / ByteAlignmentChecker (now
-    usdUtilsValidators:UsdzPackageValidator). The caller runs these only when usd-core could not open the
-    package, so that the user learns why instead of a bare "cannot open".
+
+def _integrity_rules(path: Path) -> list[Finding]:
+    """Zip structure a reader trusts: names, duplicates, local headers agreeing with the directory, sizes, CRCs."""
+    try:
+        archive = zipfile.ZipFile(path)
+    except (zipfile.BadZipFile, OSError, ValueError) as exc:
+        return [Finding("usdz:ZipStructure", "error", f"the zip directory cannot be read: {exc}", str(path))]
+    findings = []
+    size = path.stat().st_size
+    seen: dict[str, str] = {}
+    with archive, open(path, "rb") as handle:
+        for info in archive.infolist():
+            name, site = info.filename, f"{path}[{info.filename}]"
+            why = _unsafe_name(name)
+            if why:
+                findings.append(Finding("usdz:UnsafePath", "error", f"entry '{name}' {why}; unpacking it could "
+                                        "write outside the destination folder", site))
+            first = seen.setdefault(name.casefold(), name)
+            if first is not name:
+                findings.append(Finding("usdz:DuplicateEntry", "error", f"entry '{name}' appears twice (as "
+                                        f"'{first}' before); readers disagree on which one they use", site))
+            fields = _local_header(handle, info, size)
+            if fields is None:
+                findings.append(Finding("usdz:ZipStructure", "error", f"entry '{name}': no local header at byte "
+                                        f"{info.header_offset}, where the zip directory points", site))
+                continue
+            local_sizes = (fields[7], fields[8])
+            data_start = info.header_offset + _LOCAL_HEADER.size + fields[9] + fields[10]
+            problem = None
+            if not info.flag_bits & 0x8 and local_sizes != (info.compress_size, info.file_size):
+                problem = (f"the zip directory declares {info.file_size} bytes ({info.compress_size} stored) but its "
+                           f"local header {local_sizes[1]} ({local_sizes[0]} stored)")
+            elif data_start + info.compress_size > size:
+                problem = (f"declares {info.compress_size} stored bytes but the file ends "
+                           f"{max(size - data_start, 0)} bytes after its data starts")
+            elif info.compress_type == zipfile.ZIP_STORED and info.compress_size != info.file_size:
+                problem = f"is stored uncompressed yet declares {info.compress_size} stored of {info.file_size} bytes"
+            if problem is None:
+                try:
+                    with archive.open(info) as entry:  # reading to the end checks the CRC-32
+                        while entry.read(1 << 20):
+                            pass
+                except (zipfile.BadZipFile, NotImplementedError, OSError, EOFError, ValueError) as exc:
+                    problem = f"cannot be read back: {exc}"
+            if problem:
+                findings.append(Finding("usdz:ForgedEntry", "error", f"entry '{name}': {problem}", site))
+    return findings
+
+
+def package_layout_rules(path: Path, *, reported: tuple = ()) -> list[Finding]:
+    """Zip structure, compression, encryption and 64-byte alignment of every entry, read with the standard library.
+
+    Compression and alignment are the rules of ComplianceChecker.CompressionChecker / ByteAlignmentChecker (now
+    usdUtilsValidators:UsdzPackageValidator); the structure rules (`usdz:ForgedEntry`, `usdz:UnsafePath`,
+    `usdz:DuplicateEntry`, `usdz:ZipStructure`) have no usd-core counterpart: sizes and local headers that disagree
+    with the zip directory, CRC errors, absolute or `..` names and duplicates, which other zip readers refuse or
+    read differently. These run on every package, also one usd-core opens.
 
     Parameters
     ----------
     path : Path
-        A `.usdz` file that is a readable zip archive.
+        A `.usdz` file.
+    reported : tuple of Finding
+        Findings usd-core's validators already made; a compression or alignment finding of the same entry is not
+        repeated.
     """
-    findings = []
+    findings = _integrity_rules(path)
+    if any(f.path == str(path) and f.rule == "usdz:ZipStructure" for f in findings):
+        return findings
+    compressed = " ".join(f.message for f in reported if f.rule.endswith(".CompressionDetected"))
+    misaligned = " ".join(f.message for f in reported if f.rule.endswith(".ByteMisalignment"))
     for info, offset in _entries(path):
         site = f"{path}[{info.filename}]"
-        if info.compress_type != zipfile.ZIP_STORED:
+        known = f"File '{info.filename}' in package"  # how usd-core's UsdzPackageValidator names an entry
+        if info.compress_type != zipfile.ZIP_STORED and known not in compressed:
             findings.append(Finding(
                 "usdz:CompressionDetected", "error",
                 f"entry '{info.filename}' is compressed (method {info.compress_type}, {info.compress_size} of "
@@ -89,7 +170,7 @@ def package_layout_rules(path: Path) -> list[Finding]:
         if info.flag_bits & 0x1:
             findings.append(Finding("usdz:EncryptionDetected", "error",
                                     f"entry '{info.filename}' is encrypted; usdz entries must not be", site))
-        if offset % _ALIGNMENT:
+        if offset >= 0 and offset % _ALIGNMENT and known not in misaligned:
             findings.append(Finding(
                 "usdz:ByteMisalignment", "error",
                 f"entry '{info.filename}' starts at byte {offset}, not a multiple of {_ALIGNMENT}", site))

@@ -57,6 +57,15 @@ def _mtlx_messages(document, rule: str, site: str) -> list[Finding]:
     return [Finding(rule, "error", line, site) for line in lines]
 
 
+def _mtlx_errors() -> tuple:
+    # the Python bindings raise these unrelated to mx.Exception (a parse error derives from Exception only)
+    import MaterialX as mx
+
+    names = ("Exception", "ExceptionParseError", "ExceptionFileMissing", "ExceptionFoundCycle",
+             "ExceptionOrphanedElement")
+    return tuple(getattr(mx, n) for n in names if isinstance(getattr(mx, n, None), type))
+
+
 def mtlx_file_rules(path: Path, *, required: bool) -> list[Finding]:
     """Validate a standalone `.mtlx` and check that the files it names exist.
 
@@ -68,7 +77,7 @@ def mtlx_file_rules(path: Path, *, required: bool) -> list[Finding]:
     document = _new_mtlx_document()
     try:
         mx.readFromXmlFile(document, str(path))
-    except mx.Exception as exc:
+    except _mtlx_errors() as exc:
         if required:
             raise InputError(f"cannot read {path} as a MaterialX document: {exc}") from exc
         return [Finding("mtlx:Read", "error", f"cannot read the MaterialX document: {exc}", str(path))]

@@ -162,8 +162,12 @@ def _usd_findings(path: Path, *, profile: str, mtlx: bool) -> list[Finding]:
     if is_package and not zipfile.is_zipfile(path):
         raise InputError(f"{path} is not a zip archive, so it is not a usdz package")
     findings: list[Finding] = []
-    if is_package and profile == "arkit":
-        findings += rules_arkit.arkit_package_rules(path)
+    if is_package:
+        layout = rules_arkit.package_layout_rules(path)
+        if any(f.rule == "usdz:ZipStructure" and f.path == str(path) for f in layout):
+            return layout  # no zip directory to read: neither usd-core nor the other rules can go on
+        if profile == "arkit":
+            findings += rules_arkit.arkit_package_rules(path)
     # A delegate collects usd-core's warnings as data instead of letting them print over the CLI's output.
     delegate = UsdUtils.CoalescingDiagnosticDelegate()
     try:
@@ -176,9 +180,9 @@ def _usd_findings(path: Path, *, profile: str, mtlx: bool) -> list[Finding]:
     if stage is None:
         if not is_package:
             raise InputError(f"cannot read {path} as a USD layer: {reason}")
-        # usd-core refuses compressed entries outright, so its own package validators never run: read the layout
-        # with the standard library to say why.
-        findings += rules_arkit.package_layout_rules(path)
+        # usd-core refuses compressed entries outright, so its own package validators never run: the layout
+        # rules read with the standard library say why.
+        findings += layout
         findings.append(Finding("usdmat:StageOpen", "error", f"usd-core cannot open the package: {reason}",
                                 str(path)))
         return findings
@@ -187,7 +191,11 @@ def _usd_findings(path: Path, *, profile: str, mtlx: bool) -> list[Finding]:
                                 "ARKit clients read .usdz packages; the package rules were not run on this layer",
                                 str(path)))
     filtered: set[str] = set()
-    findings += _validate_all_variants(stage, profile, filtered)
+    validated = _validate_all_variants(stage, profile, filtered)
+    if is_package:
+        # always: a forged zip directory or a compressed entry that usd-core still reads is no valid package either
+        findings += rules_arkit.package_layout_rules(path, reported=tuple(validated))
+    findings += validated
     findings += _diagnostic_findings(delegate)
     if filtered:
         done = "validated with the MaterialX library instead" if mtlx else "not validated (MaterialX checks off)"

@@ -17,6 +17,9 @@ Decisions worth knowing (tested in ``tests/test_imageio.py``):
 - **PPI** is trusted only with an explicit physical unit (``ResolutionUnit`` "in"/"inch" or "cm"). A resolution
   with no unit (TIFF unit "none", JFIF aspect-only density) is the "72 dpi" placeholder many tools write and is
   reported as ``ppi=None`` so the caller asks the user.
+- **Budgets**: a PPI outside :data:`PPI_RANGE` is refused (:func:`check_ppi`), and so is a file whose decoded
+  pixels would not fit in :func:`memory_budget` (``$USDMAT_MEMORY_MB``, else 80% of the available memory), checked
+  on the header before decoding; OpenImageIO's ``limits:imagesize_MB`` is set to the same budget.
 - **Alpha** is read and written *unassociated* (straight), as PNG and the asset's base-colour alpha = opacity
   expect; OpenImageIO would otherwise premultiply on read and divide on write.
 
@@ -32,10 +35,17 @@ from usdmat.imageio.read import (
     CHANNEL_MODES,
     DEFAULT_MAX_PIXELS,
     LINEAR_COLORSPACE,
+    MEMORY_ENV,
     MIN_SIZE,
+    PPI_RANGE,
     SRGB_COLORSPACE,
     ImageData,
+    ImageHeader,
+    check_memory,
+    check_ppi,
+    memory_budget,
     ppi_from_attributes,
+    read_header,
     read_image,
     to_linear,
 )
@@ -45,12 +55,19 @@ __all__ = [
     "CHANNEL_MODES",
     "DEFAULT_MAX_PIXELS",
     "LINEAR_COLORSPACE",
+    "MEMORY_ENV",
     "MIN_SIZE",
+    "PPI_RANGE",
     "SRGB_COLORSPACE",
     "ImageData",
+    "ImageHeader",
     "atomic_dir",
     "atomic_file",
+    "check_memory",
+    "check_ppi",
+    "memory_budget",
     "ppi_from_attributes",
+    "read_header",
     "read_image",
     "to_linear",
     "write_exr",

@@ -1,12 +1,15 @@
 """Atomic writes: a temporary file or folder next to the target, renamed over it only once complete.
 
 Every writer in usdmat goes through these, so a failed or interrupted run leaves either the old output or none,
-never a half-written texture or asset folder.
+never a half-written texture or asset folder. Temporaries are named `.<target>.<pid>.<random>.tmp` (and `.old` for a
+folder being replaced): a process killed with SIGKILL cannot clean up, so the next write of the same target removes
+the temporaries whose process is gone (:func:`sweep_stale`).
 """
 
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import tempfile
 from collections.abc import Iterator
@@ -15,7 +18,10 @@ from pathlib import Path
 
 from usdmat.errors import ExportError
 
-__all__ = ["atomic_dir", "atomic_file"]
+__all__ = ["atomic_dir", "atomic_file", "sweep_stale"]
+
+# what follows `.<target>.` in a temporary's name: pid, tempfile's 8 random characters, kind (+ a file's suffix)
+_STALE = re.compile(r"(\d+)\.[a-z0-9_]{8}\.(?:tmp|old)(?:\.[^.]*)?")
 
 
 def _umask() -> int:
@@ -34,7 +40,52 @@ def _check_parent(path: Path) -> Path:
     parent = path.parent
     if not parent.is_dir():
         raise ExportError(f"{path}: the output folder {parent} does not exist or is not a folder; create it first")
+    sweep_stale(path)
     return parent
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def sweep_stale(path) -> list[Path]:
+    """Delete the temporaries of earlier writes of ``path`` whose process no longer runs (killed, crashed).
+
+    Only names of the exact form this module makes are touched, and never those of a running process, so a
+    concurrent writer of another target (even one whose name starts like this one) keeps its temporaries.
+
+    Returns
+    -------
+    list of Path
+        What was removed.
+    """
+    path = Path(path)
+    prefix = f".{path.name}."
+    removed = []
+    try:
+        candidates = [p for p in path.parent.iterdir() if p.name.startswith(prefix)]
+    except OSError:
+        return removed
+    for tmp in candidates:
+        match = _STALE.fullmatch(tmp.name[len(prefix):])
+        if not match or int(match.group(1)) == os.getpid() or _alive(int(match.group(1))):
+            continue
+        if tmp.is_dir() and not tmp.is_symlink():
+            shutil.rmtree(tmp, ignore_errors=True)
+        else:
+            tmp.unlink(missing_ok=True)
+        removed.append(tmp)
+    return removed
+
+
+def _prefix(path: Path) -> str:
+    return f".{path.name}.{os.getpid()}."
 
 
 @contextmanager
@@ -53,7 +104,7 @@ def atomic_file(path) -> Iterator[Path]:
     path = Path(path)
     parent = _check_parent(path)
     try:
-        fd, tmp_name = tempfile.mkstemp(dir=parent, prefix=f".{path.name}.", suffix=f".tmp{path.suffix}")
+        fd, tmp_name = tempfile.mkstemp(dir=parent, prefix=_prefix(path), suffix=f".tmp{path.suffix}")
     except OSError as exc:
         raise ExportError(f"{path}: cannot write in {parent}: {exc.strerror}") from exc
     os.close(fd)
@@ -86,22 +137,27 @@ def atomic_dir(path, *, overwrite: bool = True) -> Iterator[Path]:
     Raises
     ------
     ExportError
-        Missing parent, a file at ``path``, ``path`` exists and ``overwrite`` is false, or a rename fails.
+        Missing parent, a file or a symbolic link at ``path``, ``path`` exists and ``overwrite`` is false, or a
+        rename fails.
     """
     path = Path(path)
+    if path.is_symlink():
+        # renames would only replace the link, but whatever resolved the path first would write where it points
+        raise ExportError(f"{path}: is a symbolic link (to {os.readlink(path)}); usdmat does not replace or write "
+                          "through links: remove it or choose another name")
     parent = _check_parent(path)
     if path.exists() and (not path.is_dir() or not overwrite):
         what = "a file" if not path.is_dir() else "a folder (pass overwrite=True to replace it)"
         raise ExportError(f"{path}: already exists and is {what}")
     try:
-        tmp = Path(tempfile.mkdtemp(dir=parent, prefix=f".{path.name}.", suffix=".tmp"))
+        tmp = Path(tempfile.mkdtemp(dir=parent, prefix=_prefix(path), suffix=".tmp"))
     except OSError as exc:
         raise ExportError(f"{path}: cannot write in {parent}: {exc.strerror}") from exc
     try:
         yield tmp
         os.chmod(tmp, 0o777 & ~_umask())
         if path.exists():
-            backup = Path(tempfile.mkdtemp(dir=parent, prefix=f".{path.name}.", suffix=".old"))
+            backup = Path(tempfile.mkdtemp(dir=parent, prefix=_prefix(path), suffix=".old"))
             os.rmdir(backup)
             os.rename(path, backup)
             try:

@@ -7,6 +7,7 @@ that would be refused. Decisions are listed in the :mod:`usdmat.imageio` docstri
 from __future__ import annotations
 
 import logging
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -18,10 +19,17 @@ __all__ = [
     "CHANNEL_MODES",
     "DEFAULT_MAX_PIXELS",
     "LINEAR_COLORSPACE",
+    "MEMORY_ENV",
     "MIN_SIZE",
+    "PPI_RANGE",
     "SRGB_COLORSPACE",
     "ImageData",
+    "ImageHeader",
+    "check_memory",
+    "check_ppi",
+    "memory_budget",
     "ppi_from_attributes",
+    "read_header",
     "read_image",
     "to_linear",
 ]
@@ -32,6 +40,16 @@ log = logging.getLogger(__name__)
 #: or 18x a 10 cm swatch at 1200 PPI. Checked against the *header* before any pixel is decoded, so a small
 #: file that claims a huge size (a decompression bomb) costs nothing. Pass ``max_pixels`` to read larger scans.
 DEFAULT_MAX_PIXELS = 400_000_000
+
+#: Environment variable: megabytes of memory usdmat may plan to use. Default: 80% of what the system has available
+#: (MemAvailable, within the cgroup's limit). Files whose decoded pixels, and conversions whose working images,
+#: would need more are refused before anything is decoded.
+MEMORY_ENV = "USDMAT_MEMORY_MB"
+
+#: Plausible resolutions of a scan or map, in pixels per inch: from a 50 PPI preview scan to 12800 PPI, the highest
+#: (interpolated) setting flatbed scanners offer. A value outside is a typing or metadata mistake: 1 PPI would make
+#: the networks upsample the image 300 times per side, 1e9 PPI shrink it to one pixel.
+PPI_RANGE = (50.0, 12800.0)
 
 #: Smallest accepted side in pixels. Below this no map or metric is meaningful (SSIM's window is 7 px) and
 #: a 1x1 "image" is almost always an export mistake (a colour swatch instead of a scan).
@@ -103,12 +121,129 @@ class ImageData:
         return self.pixels.shape[:2]
 
 
+@dataclass(frozen=True)
+class ImageHeader:
+    """What a file's header says, read without decoding a pixel (:func:`read_header`).
+
+    Parameters
+    ----------
+    width, height, channels : int
+    ppi : float or None
+        As :attr:`ImageData.ppi`.
+    format : str
+        OpenImageIO format name.
+    """
+
+    width: int
+    height: int
+    channels: int
+    ppi: float | None
+    format: str
+
+
+# --------------------------------------------------------------------------- budgets
+
+
+def check_ppi(ppi, what: str) -> float:
+    """`ppi` as a float when it lies in :data:`PPI_RANGE`.
+
+    Parameters
+    ----------
+    ppi : float
+    what : str
+        Where the value came from, for the message ("--ppi", "path: the file's resolution metadata").
+
+    Raises
+    ------
+    InputError
+        Not a finite number inside :data:`PPI_RANGE`.
+    """
+    lo, hi = PPI_RANGE
+    try:
+        value = float(ppi)
+    except (TypeError, ValueError):
+        raise InputError(f"{what}: PPI must be a number, got {ppi!r}") from None
+    if not (lo <= value <= hi):
+        raise InputError(f"{what}: {value:g} PPI is outside the plausible range {lo:g}-{hi:g} PPI of a flatbed "
+                         "scan; give the scan's real resolution with --ppi")
+    return value
+
+
+def _meminfo_available() -> int | None:
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
+def _cgroup_available() -> int | None:
+    try:
+        with open("/sys/fs/cgroup/memory.max", encoding="ascii") as fh:
+            limit = fh.read().strip()
+        with open("/sys/fs/cgroup/memory.current", encoding="ascii") as fh:
+            used = int(fh.read().strip())
+    except (OSError, ValueError):
+        return None
+    return None if limit == "max" else max(int(limit) - used, 0)
+
+
+def memory_budget() -> int:
+    """Bytes of memory usdmat plans to use: ``$USDMAT_MEMORY_MB`` if set, else 80% of the available memory.
+
+    Raises
+    ------
+    ConfigError
+        ``$USDMAT_MEMORY_MB`` is not a positive number.
+    """
+    text = os.environ.get(MEMORY_ENV, "").strip()
+    if text:
+        from usdmat.errors import ConfigError
+
+        try:
+            mb = float(text)
+        except ValueError:
+            mb = -1.0
+        if not mb > 0 or not np.isfinite(mb):
+            raise ConfigError(f"{MEMORY_ENV}={text!r}: expected a positive number of megabytes")
+        return int(mb * 2**20)
+    available = [v for v in (_meminfo_available(), _cgroup_available()) if v is not None]
+    return int(0.8 * min(available)) if available else 1 << 62
+
+
+def _gb(nbytes: float) -> str:
+    return f"{nbytes / 1e9:.1f} GB" if nbytes >= 1e8 else f"{nbytes / 1e6:.1f} MB"
+
+
+def check_memory(nbytes: int, what: str, hint: str = "") -> None:
+    """Refuse work whose estimated memory `nbytes` exceeds :func:`memory_budget`.
+
+    Raises
+    ------
+    InputError
+        Naming `what` (the work, e.g. "decoding 20000x20000 pixels"), the estimate and the budget, then `hint`.
+    """
+    budget = memory_budget()
+    if nbytes > budget:
+        origin = f"${MEMORY_ENV}" if os.environ.get(MEMORY_ENV, "").strip() else "80% of the available memory"
+        raise InputError(f"{what} needs about {_gb(nbytes)} of memory, more than the {_gb(budget)} usdmat may use "
+                         f"({origin}; set ${MEMORY_ENV} to change it){hint}")
+
+
 # --------------------------------------------------------------------------- reading
 
 
 def _oiio():
     import OpenImageIO as oiio
 
+    # OpenImageIO's own guard, for readers that allocate on open: nothing larger than the budget is decoded
+    oiio.attribute("limits:imagesize_MB", max(1, memory_budget() // 2**20))
     return oiio
 
 
@@ -240,6 +375,45 @@ def _all_finite(px: np.ndarray) -> bool:
     return all(bool(np.isfinite(px[r0:r0 + _BAND]).all()) for r0 in range(0, px.shape[0], _BAND))
 
 
+def _open(p: Path):
+    """(oiio module, an open ImageInput) for `p`, or an InputError that says why it cannot be opened."""
+    try:
+        if not p.exists():
+            raise InputError(f"{p}: no such file")
+        if p.is_dir():
+            raise InputError(f"{p}: is a folder, not an image file")
+        size = p.stat().st_size
+    except OSError as exc:  # a name too long for the file system, a folder without permission
+        raise InputError(f"{p}: cannot read the file: {exc.strerror or exc}") from exc
+    if size == 0:
+        raise InputError(f"{p}: the file is empty (0 bytes); it was not written completely")
+    oiio = _oiio()
+    config = oiio.ImageSpec()
+    config.attribute("oiio:UnassociatedAlpha", 1)  # keep straight alpha (opacity) as stored
+    inp = oiio.ImageInput.open(str(p), config)
+    if inp is None:
+        raise _open_failure(p, oiio.geterror())
+    return oiio, inp
+
+
+def read_header(path) -> ImageHeader:
+    """Size, channels and PPI of an image file, without decoding its pixels (cheap even for a huge file).
+
+    Raises
+    ------
+    InputError
+        As :func:`read_image`, for a file that cannot be opened.
+    """
+    p = Path(path)
+    _oiio_module, inp = _open(p)
+    try:
+        spec = inp.spec()
+        return ImageHeader(spec.width, spec.height * max(spec.depth, 1), spec.nchannels, _spec_ppi(spec)[0],
+                           inp.format_name())
+    finally:
+        inp.close()
+
+
 def read_image(path, *, channels: str = "rgb", max_pixels: int = DEFAULT_MAX_PIXELS,
                min_size: int = MIN_SIZE) -> ImageData:
     """Read a TIFF, PNG, JPEG or EXR file (any format OpenImageIO reads) into float32 pixels.
@@ -264,23 +438,12 @@ def read_image(path, *, channels: str = "rgb", max_pixels: int = DEFAULT_MAX_PIX
     ------
     InputError
         Missing, empty, truncated, corrupt or mislabelled file; CMYK; unsupported sample type; NaN/Inf pixels;
-        too small; more pixels than ``max_pixels``.
+        too small; more pixels than ``max_pixels``; decoded pixels larger than :func:`memory_budget`.
     """
     if channels not in CHANNEL_MODES:
         raise InputError(f"channels must be one of {CHANNEL_MODES}, got {channels!r}")
     p = Path(path)
-    if not p.exists():
-        raise InputError(f"{p}: no such file")
-    if p.is_dir():
-        raise InputError(f"{p}: is a folder, not an image file")
-    if p.stat().st_size == 0:
-        raise InputError(f"{p}: the file is empty (0 bytes); it was not written completely")
-    oiio = _oiio()
-    config = oiio.ImageSpec()
-    config.attribute("oiio:UnassociatedAlpha", 1)  # keep straight alpha (opacity) as stored
-    inp = oiio.ImageInput.open(str(p), config)
-    if inp is None:
-        raise _open_failure(p, oiio.geterror())
+    oiio, inp = _open(p)
     try:
         spec = inp.spec()
         w, h, d = spec.width, spec.height, max(spec.depth, 1)
@@ -288,6 +451,9 @@ def read_image(path, *, channels: str = "rgb", max_pixels: int = DEFAULT_MAX_PIX
             raise InputError(f"{p}: the header claims {w}x{h} pixels ({w * h * d / 1e6:.0f} megapixels), more than "
                              f"the limit of {max_pixels / 1e6:.0f} megapixels; if this is a real scan, raise "
                              "max_pixels (it guards against decompression bombs)")
+        # float32 pixels as stored, plus the copy in the requested layout
+        check_memory(w * h * d * (spec.nchannels + 4) * 4, f"{p}: decoding {w}x{h} pixels",
+                     "; a small file whose header claims that many pixels is a decompression bomb")
         if w < min_size or h < min_size:
             raise InputError(f"{p}: the image is {w}x{h} pixels; at least {min_size}x{min_size} is needed")
         _check_not_cmyk(p, spec)
