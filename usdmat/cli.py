@@ -8,7 +8,10 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
+import textwrap
+import threading
 
 from usdmat.errors import EXIT_CODES, UsdmatError
 
@@ -25,7 +28,9 @@ COMMANDS = {
     "eval": "usdmat.commands.eval",
 }
 
-_EPILOG = "exit codes:\n" + "\n".join(f"  {code:>3}  {text}" for code, text in EXIT_CODES.items())
+_EPILOG = "exit codes:\n" + "\n".join(
+    textwrap.fill(text, 100, initial_indent=f"  {code:>3}  ", subsequent_indent=" " * 7)
+    for code, text in EXIT_CODES.items())
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -60,14 +65,36 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "_run", None):
         parser.print_help()
         return 2
+    previous = _terminate_as_interrupt()
     try:
         return int(args._run(args) or 0)
     except UsdmatError as exc:
         print(f"usdmat {args.command}: error: {exc}", file=sys.stderr)
         return exc.exit_code
+    except _Terminated:
+        print(f"usdmat {args.command}: terminated", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print(f"usdmat {args.command}: interrupted", file=sys.stderr)
         return 130
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+class _Terminated(BaseException):
+    """SIGTERM, raised like Ctrl-C so that every `except BaseException` clean-up runs before the exit."""
+
+
+def _terminate_as_interrupt():
+    # only the main thread may set handlers (main() can be called from a worker thread by a host application)
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def handler(signum, frame):
+        raise _Terminated()
+
+    return signal.signal(signal.SIGTERM, handler)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -45,13 +45,16 @@ class ConfigError(UsdmatError, ValueError):
     exit_code = 2
 
 
-# Documented in the README and `usdmat --help`.
+# The one list of exit codes: `usdmat --help` prints it and the README repeats it.
 EXIT_CODES = {
     0: "success",
-    1: "validation found errors, or a batch had failed items",
-    2: "bad input or arguments (InputError, ConfigError)",
+    1: "validation found errors (check, convert, export), or a batch had failed items",
+    2: "bad input or arguments (InputError, ConfigError): a missing, unreadable, implausible (PPI) or too large "
+       "scan, a folder given as a scan, a bad name or option, batch inputs that name no scan",
     3: "model missing or invalid (ModelError)",
-    4: "export or validation failure (ExportError)",
+    4: "the output cannot be written or the export failed (ExportError): -o or OUT/NAME is a file or a symbolic "
+       "link, no permission, the disk is full",
     5: "scanner failure (ScannerError)",
     130: "interrupted (Ctrl-C)",
+    143: "terminated (SIGTERM); what the run had started is removed, as on Ctrl-C",
 }

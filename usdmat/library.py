@@ -18,7 +18,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from usdmat.errors import ConfigError, InputError
+from usdmat.errors import ConfigError, ExportError, InputError
 from usdmat.library_dask import run_on_dask
 from usdmat.library_jobs import (
     SCAN_EXTENSIONS,
@@ -159,10 +159,13 @@ def batch(inputs, library_dir, *, workers=None, scheduler=None, retries=1, threa
     Raises
     ------
     InputError
-        When the inputs name no scan at all.
+        When the inputs name no existing scan at all (nothing is written then, not even the library folder).
+        Inputs that name nothing beside others that do are failed items of the summary instead.
     ConfigError
         Bad argument values, an unknown convert option, an unreachable scheduler or one without workers,
         or another batch writing the same library.
+    ExportError
+        The library folder cannot be created (a file in the way, no permission).
     ModelError
         A model file is missing (checked here unless the models are the external cluster's own).
     KeyboardInterrupt
@@ -177,15 +180,16 @@ def batch(inputs, library_dir, *, workers=None, scheduler=None, retries=1, threa
     if isinstance(inputs, (str, os.PathLike)):
         inputs = [inputs]
     library_dir = Path(library_dir).expanduser().resolve()
-    try:
-        library_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ConfigError(f"cannot create the library folder {library_dir}: {exc.strerror or exc}") from exc
     models_dir = _models_dir_for_workers(convert_options.pop("models_dir", None))
     options = full_options(convert_options)
     models = model_versions(models_dir)
     if scheduler is None or models_dir is not None:
         _check_models(models_dir, options)
+    _check_some_scan(inputs)
+    try:
+        library_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ExportError(f"cannot create the library folder {library_dir}: {exc.strerror or exc}") from exc
 
     from usdmat import library_index
 
@@ -233,6 +237,16 @@ def batch(inputs, library_dir, *, workers=None, scheduler=None, retries=1, threa
         # every task has finished: what is left in staging is debris of attempts whose worker was killed
         shutil.rmtree(library_dir / STAGING_DIR, ignore_errors=True)
         return finish()
+
+
+def _check_some_scan(inputs) -> None:
+    # inputs that name no existing scan at all are a mistake in the command, not a batch with failed items:
+    # refuse before the library folder (or anything in it) is written
+    files, unmatched = expand_inputs(inputs)
+    if any(f.exists() for f in files):
+        return
+    reasons = [f"{f}: no such file" for f in files] + [f"{i}: {why}" for i, why in unmatched]
+    raise InputError(f"no scans to convert ({'; '.join(reasons) or 'no inputs given'})")
 
 
 def _check_models(models_dir, options: dict) -> None:

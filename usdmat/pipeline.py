@@ -251,7 +251,6 @@ def convert(path_or_scan, out_dir, *, name=None, ppi=None, illumination="auto", 
         source = path_or_scan.source
     else:
         source = os.fspath(path_or_scan)
-        _check_scan_path(source)
     name = check_asset_name(str(name) if name is not None else default_name(source))
     out_dir = Path(out_dir).expanduser().resolve()
     _check_target(out_dir, name)
@@ -278,6 +277,7 @@ def convert(path_or_scan, out_dir, *, name=None, ppi=None, illumination="auto", 
         imageio.check_ppi(scan.ppi, "Scan.ppi")
         _check_memory(scan.shape, scan.ppi, [delight_model, svbsdf_model])
     else:
+        _check_scan_path(source)
         header = imageio.read_header(source)
         if ppi is not None or header.ppi:  # without either, read_scan says that --ppi is needed
             work_ppi = ppi if ppi is not None else imageio.check_ppi(header.ppi, f"{source}: the recorded resolution")

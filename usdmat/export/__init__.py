@@ -200,6 +200,8 @@ def export_asset(svbsdf, out_dir, name: str, *, formats=DEFAULT_FORMATS, shading
     Parameters
     ----------
     svbsdf : usdmat.Svbsdf
+        Findings its reader made (`metadata["findings"]`: dicts with rule, severity, message, path; e.g.
+        `read_maps_dir`'s warnings) come first in the report's validation.
     out_dir : path-like
         Parent folder; created if missing. An existing `out_dir/name/` is replaced.
     name : str
@@ -271,15 +273,17 @@ def export_asset(svbsdf, out_dir, name: str, *, formats=DEFAULT_FORMATS, shading
             t0 = time.perf_counter()
             try:
                 written = exporter.write(maps, tmp, name, options)
-            except UsdmatError:
-                raise
+            except UsdmatError as exc:
+                # name the asset folder the user asked for, not the temporary one that is about to vanish
+                raise type(exc)(str(exc).replace(str(tmp), str(final))) from exc
             except OSError as exc:
-                raise ExportError(f"exporter {exporter_name!r} could not write {exc.filename or tmp}: "
-                                  f"{exc.strerror or exc}") from exc
+                raise imageio.atomic.write_failure(str(exc.filename or tmp).replace(str(tmp), str(final)), exc,
+                                                   f"exporter {exporter_name!r} could not write") from exc
             timings[exporter_name] = time.perf_counter() - t0
             files.update(written or {})
         validation, notes = (_validate(tmp, files, timings, profile) if validate
                              else ([], {"validation": "not requested"}))
+        validation = [dict(f) for f in meta.get("findings", ())] + validation  # the reader's, e.g. maps_dir
         files["report"] = REPORT_FILE
         timings["total"] = time.perf_counter() - started
         h, w = maps.shape

@@ -82,17 +82,32 @@ def _read(path: Path, channels: str):
     return imageio.read_image(path, channels=channels)
 
 
-def _decode_normal(data) -> np.ndarray:
+#: fraction of normal-map pixels that may point into or along the surface before the map is refused as not a
+#: tangent-space normal map (an all-black map, an XY-only map, a height or grey map saved as _normal)
+MAX_INVALID_NORMALS = 0.5
+
+
+def _decode_normal(data, findings: list) -> np.ndarray:
     px = np.asarray(data.pixels, dtype=np.float32)[..., :3]
     signed = data.dtype in ("half", "float") and float(px.min()) < 0.0
     n = px if signed else px * 2.0 - 1.0
-    n[..., 2] = np.maximum(n[..., 2], 0.0)  # tangent-space normals cannot point into the surface
-    length = np.linalg.norm(n, axis=-1, keepdims=True)
-    degenerate = length[..., 0] < 1e-3
-    if degenerate.any():
-        log.warning("%s: %d pixel(s) hold no direction; using a flat normal there", data.path, int(degenerate.sum()))
-    n = n / np.maximum(length, 1e-8)
-    n[degenerate] = (0.0, 0.0, 1.0)
+    # a tangent-space normal points out of the surface: z > 0, and a decoded vector is about unit length
+    length = np.linalg.norm(n, axis=-1)
+    invalid = (n[..., 2] <= 0.0) | (length < 0.5)
+    share = float(invalid.mean())
+    name = Path(data.path).name
+    if share > MAX_INVALID_NORMALS:
+        raise InputError(f"{name}: {share:.0%} of the normal map's pixels point into or along the surface (blue "
+                         "channel at or below 0.5); it is not an OpenGL tangent-space normal map (an all-black or "
+                         "grey image, a height map, or an XY-only map whose Z must be rebuilt first)")
+    if invalid.any():
+        message = (f"{name}: {int(invalid.sum())} pixel(s) point into or along the surface or hold no direction; "
+                   "a flat normal is used there")
+        log.warning("%s", message)
+        findings.append({"rule": "maps:NormalMap", "severity": "warning", "message": message, "path": name})
+    n = n.copy() if n is px else n
+    n[invalid] = (0.0, 0.0, 1.0)
+    n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-8)
     return n.astype(np.float32)
 
 
@@ -109,12 +124,14 @@ def read_maps_dir(folder, *, ppi: float | None = None) -> Svbsdf:
     -------
     Svbsdf
         metadata: "source" (the folder), "name" (common prefix of the file stems), "maps" (role -> file name),
-        "defaults" (roles filled with defaults), "illumination" ("unknown").
+        "defaults" (roles filled with defaults), "illumination" ("unknown"), "findings" (warnings about the maps,
+        as validation findings: `export_asset` puts them in the report).
 
     Raises
     ------
     InputError
-        Unreadable folder or file, missing base colour, duplicate maps, sizes that differ, no PPI known.
+        Unreadable folder or file, missing base colour, duplicate maps, sizes that differ, no PPI known or one
+        outside `usdmat.imageio.PPI_RANGE`, a normal map most of whose pixels point into the surface.
     """
     from usdmat import imageio
 
@@ -126,6 +143,7 @@ def read_maps_dir(folder, *, ppi: float | None = None) -> Svbsdf:
     shape = base.shape
     read = {"basecolor": base}
     maps: dict[str, np.ndarray] = {}
+    findings: list[dict] = []
     for role in ("normal", "roughness", "specular", "transmittance", "opacity"):
         if role not in files:
             continue
@@ -136,7 +154,7 @@ def read_maps_dir(folder, *, ppi: float | None = None) -> Svbsdf:
                              f"{files['basecolor'].name} is {shape[1]}x{shape[0]}; every map must have the size "
                              "of the base colour (resample them together)")
         if role == "normal":
-            maps[role] = _decode_normal(data)
+            maps[role] = _decode_normal(data, findings)
         else:
             maps[role] = np.clip(np.asarray(data.pixels[..., 0], dtype=np.float32), 0.0, 1.0)
     if "opacity" in maps:
@@ -145,13 +163,17 @@ def read_maps_dir(folder, *, ppi: float | None = None) -> Svbsdf:
         opacity = np.asarray(base.pixels[..., 3]) >= 0.5
     else:
         opacity = True
-    if ppi is None:
-        ppi = next((d.ppi for d in read.values() if d.ppi), None)
-    if ppi is None:
-        raise InputError(f"{folder}: the maps record no resolution; pass their PPI (--ppi), e.g. --ppi 600")
+    if ppi is not None:
+        ppi = imageio.check_ppi(ppi, "--ppi")
+    else:
+        recorded = next((d for d in read.values() if d.ppi), None)
+        if recorded is None:
+            raise InputError(f"{folder}: the maps record no resolution; pass their PPI (--ppi), e.g. --ppi 600")
+        ppi = imageio.check_ppi(recorded.ppi, f"{recorded.path}: the resolution the file records (pass --ppi "
+                                "to override it)")
     defaults = [r for r in ("normal", "roughness", "specular", "transmittance") if r not in maps]
     if "opacity" not in files and not has_alpha:
         defaults.append("opacity")
     metadata = {"source": str(Path(folder)), "name": prefix, "maps": {r: p.name for r, p in files.items()},
-                "defaults": defaults, "illumination": "unknown"}
+                "defaults": defaults, "illumination": "unknown", "findings": findings}
     return Svbsdf.from_maps(albedo, ppi=float(ppi), opacity=opacity, metadata=metadata, **maps)

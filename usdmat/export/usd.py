@@ -332,6 +332,18 @@ def build_stage(svbsdf, name: str, options, *, shapes=SHAPES, materialx: bool = 
     return stage
 
 
+def usd_write_failure(path, exc, what: str) -> ExportError:
+    """One ExportError line for a Tf.ErrorException.
+
+    A full disk makes usd-core raise one error per failed buffer flush (thousands of lines): only the distinct
+    messages count, and a full disk is said in words (`usdmat.imageio.atomic.write_failure`).
+    """
+    from usdmat.imageio.atomic import write_failure
+
+    messages = list(dict.fromkeys(" ".join(str(getattr(e, "commentary", e)).split()) for e in exc.args))
+    return write_failure(path, OSError("; ".join(messages[:3])), what)
+
+
 def export_stage(stage, path) -> None:
     """Write `stage`'s root layer to `path` atomically (format from the extension); ExportError on failure."""
     from pxr import Tf
@@ -342,7 +354,7 @@ def export_stage(stage, path) -> None:
         try:
             ok = stage.GetRootLayer().Export(str(tmp))
         except Tf.ErrorException as exc:
-            raise ExportError(f"{path}: USD could not write the layer: {exc}") from exc
+            raise usd_write_failure(path, exc, "USD could not write the layer") from exc
         if not ok:
             raise ExportError(f"{path}: USD could not write the layer")
 

@@ -37,7 +37,7 @@ class UsdzExporter:
 
         from usdmat import imageio
         from usdmat.export.textures import MAP_ROLES, texture_files
-        from usdmat.export.usd import build_stage, export_stage
+        from usdmat.export.usd import build_stage, export_stage, usd_write_failure
 
         profile = getattr(options, "profile", "arkit")
         if profile not in PROFILES:
@@ -62,7 +62,7 @@ class UsdzExporter:
                 try:
                     ok = UsdUtils.CreateNewARKitUsdzPackage(str(source), str(tmp))
                 except Tf.ErrorException as exc:
-                    raise ExportError(f"{rel}: packaging failed: {exc}") from exc
+                    raise usd_write_failure(rel, exc, "packaging failed") from exc
                 if not ok:
                     raise ExportError(f"{rel}: UsdUtils.CreateNewARKitUsdzPackage failed (see USD's messages)")
         finally:

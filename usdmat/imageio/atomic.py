@@ -8,6 +8,7 @@ the temporaries whose process is gone (:func:`sweep_stale`).
 
 from __future__ import annotations
 
+import errno
 import os
 import re
 import shutil
@@ -18,10 +19,29 @@ from pathlib import Path
 
 from usdmat.errors import ExportError
 
-__all__ = ["atomic_dir", "atomic_file", "sweep_stale"]
+__all__ = ["atomic_dir", "atomic_file", "sweep_stale", "write_failure"]
 
 # what follows `.<target>.` in a temporary's name: pid, tempfile's 8 random characters, kind (+ a file's suffix)
 _STALE = re.compile(r"(\d+)\.[a-z0-9_]{8}\.(?:tmp|old)(?:\.[^.]*)?")
+
+
+# errno -> what a user should know; a full disk shows up as any of them
+_FULL_DISK = {errno.ENOSPC: "the disk is full", errno.EDQUOT: "the disk quota is used up",
+              errno.EFBIG: "the file is larger than this system allows (a file size limit, ulimit -f)"}
+
+
+def write_failure(path, exc: BaseException, what: str = "cannot write") -> ExportError:
+    """An ExportError for an OSError (or a library's text naming one) met while writing `path`: one line."""
+    reason = _FULL_DISK.get(getattr(exc, "errno", None))
+    if reason is None:
+        text = str(exc)
+        for code, meaning in _FULL_DISK.items():
+            if os.strerror(code) in text:
+                reason = meaning
+                break
+    if reason is None:
+        reason = getattr(exc, "strerror", None) or " ".join(str(exc).split())[:300] or type(exc).__name__
+    return ExportError(f"{path}: {what}: {reason}")
 
 
 def _umask() -> int:
@@ -99,7 +119,7 @@ def atomic_file(path) -> Iterator[Path]:
     Raises
     ------
     ExportError
-        The folder is missing or not writable, or the rename fails.
+        The folder is missing or not writable, the writer raised an OSError (a full disk), or the rename fails.
     """
     path = Path(path)
     parent = _check_parent(path)
@@ -120,6 +140,9 @@ def atomic_file(path) -> Iterator[Path]:
             os.replace(tmp, path)
         except OSError as exc:
             raise ExportError(f"{path}: cannot replace the target: {exc.strerror}") from exc
+    except OSError as exc:  # the writer's own I/O error (a full disk): one message naming the file
+        tmp.unlink(missing_ok=True)
+        raise write_failure(path, exc) from exc
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
@@ -154,7 +177,10 @@ def atomic_dir(path, *, overwrite: bool = True) -> Iterator[Path]:
     except OSError as exc:
         raise ExportError(f"{path}: cannot write in {parent}: {exc.strerror}") from exc
     try:
-        yield tmp
+        try:
+            yield tmp
+        except OSError as exc:  # the writer's own I/O error (a full disk): one message naming the target
+            raise write_failure(path, exc) from exc
         os.chmod(tmp, 0o777 & ~_umask())
         if path.exists():
             backup = Path(tempfile.mkdtemp(dir=parent, prefix=_prefix(path), suffix=".old"))
