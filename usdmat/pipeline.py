@@ -142,7 +142,7 @@ def _check_target(out_dir: Path, name: str) -> None:
         raise ExportError(f"{target}: cannot be written: {exc.strerror or exc}") from exc
 
 
-def _check_memory(shape, ppi: float, models) -> None:
+def _check_memory(shape, ppi: float, models, file_bytes: int | None = None) -> None:
     """Refuse, before any pixel is decoded, a conversion that would not fit in memory (see CONVERT_BYTES_PER_PIXEL).
 
     The networks run at the resolution of their `ppi_range`, so a low-PPI scan is upsampled first: that image, not
@@ -160,9 +160,15 @@ def _check_memory(shape, ppi: float, models) -> None:
         if work is not None:
             wh, ww = resampled_shape(shape, ppi, work)
             if wh * ww > pixels:
-                pixels, what = wh * ww, f"converting {w}x{h} pixels at {ppi:g} PPI (resampled to {ww}x{wh} at " \
-                                        f"{work:g} PPI for the {model.info.kind} model)"
-    imageio.check_memory(pixels * CONVERT_BYTES_PER_PIXEL, what)
+                pixels = wh * ww
+                what = (f"converting {w}x{h} pixels at {ppi:g} PPI (resampled to {ww}x{wh} at {work:g} PPI for "
+                        f"the {model.info.kind} model)")
+    hint = ""
+    if file_bytes is not None and file_bytes * 100 < h * w:
+        # real scans hold more than 0.01 byte per pixel even compressed; far less is a forged or synthetic header
+        hint = (f"; the file holds only {file_bytes / 1e3:.0f} KB for {h * w / 1e6:.0f} megapixels, so its header "
+                "is forged or it is a decompression bomb")
+    imageio.check_memory(pixels * CONVERT_BYTES_PER_PIXEL, what, hint)
 
 
 def _make_dirs(folder: Path) -> list[Path]:
@@ -280,8 +286,10 @@ def convert(path_or_scan, out_dir, *, name=None, ppi=None, illumination="auto", 
         _check_scan_path(source)
         header = imageio.read_header(source)
         if ppi is not None or header.ppi:  # without either, read_scan says that --ppi is needed
-            work_ppi = ppi if ppi is not None else imageio.check_ppi(header.ppi, f"{source}: the recorded resolution")
-            _check_memory((header.height, header.width), work_ppi, [delight_model, svbsdf_model])
+            work_ppi = ppi if ppi is not None else imageio.check_ppi(
+                header.ppi, f"{source}: the resolution the file records (pass --ppi to override it)")
+            _check_memory((header.height, header.width), work_ppi, [delight_model, svbsdf_model],
+                          os.path.getsize(source))
         scan = read_scan(source, ppi=ppi)
     stages.append("read")
     timings["read"] = time.perf_counter() - t0
