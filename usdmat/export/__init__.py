@@ -26,6 +26,7 @@ __all__ = [
     "ENTRY_POINT_GROUP",
     "ExportOptions",
     "available_exporters",
+    "check_asset_name",
     "export_asset",
     "get_exporter",
 ]
@@ -113,14 +114,28 @@ def get_exporter(name: str):
     return exporter
 
 
+def check_asset_name(name) -> str:
+    """Return `name` when it can name an asset folder, its files and (made an identifier) its USD prim.
+
+    Raises
+    ------
+    InputError
+        Not 1-128 ASCII letters, digits, '_', '-' or '.', or starting with '.' or '-' (a hidden file, an option).
+    """
+    if not isinstance(name, str) or not _NAME.match(name) or name in (".", ".."):
+        shown = repr(name) if not isinstance(name, str) or len(name) <= 40 else \
+            f"{name[:40]!r}... ({len(name)} characters)"
+        raise InputError(f"asset name {shown}: use 1-128 ASCII letters, digits, '_', '-' or '.', not starting with "
+                         "'.' or '-' (it names a folder, files and the USD prim)")
+    return name
+
+
 def _check_options(name, formats, shading, profile, geometry, bits) -> None:
     from usdmat.export.geometry import SHAPES
     from usdmat.export.mtlx import SHADINGS
     from usdmat.export.usdz import PROFILES
 
-    if not isinstance(name, str) or not _NAME.match(name) or name in (".", ".."):
-        raise InputError(f"asset name {name!r}: use 1-128 letters, digits, '_', '-' or '.', not starting with "
-                         "'.' or '-' (it names a folder, files and the USD prim)")
+    check_asset_name(name)
     for value, allowed, what in ((shading, SHADINGS, "shading"), (profile, PROFILES, "profile"),
                                  (geometry, SHAPES, "geometry")):
         if value not in allowed:
@@ -185,6 +200,8 @@ def export_asset(svbsdf, out_dir, name: str, *, formats=DEFAULT_FORMATS, shading
     Parameters
     ----------
     svbsdf : usdmat.Svbsdf
+        Findings its reader made (`metadata["findings"]`: dicts with rule, severity, message, path; e.g.
+        `read_maps_dir`'s warnings) come first in the report's validation.
     out_dir : path-like
         Parent folder; created if missing. An existing `out_dir/name/` is replaced.
     name : str
@@ -256,15 +273,17 @@ def export_asset(svbsdf, out_dir, name: str, *, formats=DEFAULT_FORMATS, shading
             t0 = time.perf_counter()
             try:
                 written = exporter.write(maps, tmp, name, options)
-            except UsdmatError:
-                raise
+            except UsdmatError as exc:
+                # name the asset folder the user asked for, not the temporary one that is about to vanish
+                raise type(exc)(str(exc).replace(str(tmp), str(final))) from exc
             except OSError as exc:
-                raise ExportError(f"exporter {exporter_name!r} could not write {exc.filename or tmp}: "
-                                  f"{exc.strerror or exc}") from exc
+                raise imageio.atomic.write_failure(str(exc.filename or tmp).replace(str(tmp), str(final)), exc,
+                                                   f"exporter {exporter_name!r} could not write") from exc
             timings[exporter_name] = time.perf_counter() - t0
             files.update(written or {})
         validation, notes = (_validate(tmp, files, timings, profile) if validate
                              else ([], {"validation": "not requested"}))
+        validation = [dict(f) for f in meta.get("findings", ())] + validation  # the reader's, e.g. maps_dir
         files["report"] = REPORT_FILE
         timings["total"] = time.perf_counter() - started
         h, w = maps.shape
@@ -278,7 +297,7 @@ def export_asset(svbsdf, out_dir, name: str, *, formats=DEFAULT_FORMATS, shading
             **notes,
             **dict(report_extra or {}),
         }
-        report = AssetReport(name=name, asset_dir=str(final.resolve()), files=files, timings=timings,
+        report = AssetReport(name=name, asset_dir=str(out.resolve() / name), files=files, timings=timings,
                              validation=validation, models=dict(prov.get("models") or {}), extra=extra)
         (tmp / REPORT_FILE).write_text(report.dumps(), encoding="utf-8")
     return report
