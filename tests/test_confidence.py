@@ -14,8 +14,15 @@ from usdmat import color, imageio
 from usdmat.capture.scan import Scan
 from usdmat.cli import main
 from usdmat.errors import ModelError
-from usdmat.inference.confidence import (CALIBRATION_FILE, MAP_NAMES, Calibration, MapGate, blend_albedo,
-                                         gate_svbsdf, load_calibration)
+from usdmat.inference.confidence import (
+    CALIBRATION_FILE,
+    MAP_NAMES,
+    Calibration,
+    MapGate,
+    blend_albedo,
+    gate_svbsdf,
+    load_calibration,
+)
 from usdmat.material import Svbsdf
 from usdmat.pipeline import convert
 from usdmat.train.calibrate import WEIGHTS, choose_weight

@@ -236,7 +236,13 @@ def convert(path_or_scan, out_dir, *, name=None, ppi=None, illumination="auto", 
     from usdmat import imageio
     from usdmat.capture.scan import Scan, read_scan
     from usdmat.export import check_asset_name
-    from usdmat.inference.confidence import blend_albedo, gate_svbsdf, load_calibration, map_provenance
+    from usdmat.inference.confidence import (
+        blend_albedo,
+        default_svbsdf,
+        gate_svbsdf,
+        load_calibration,
+        map_provenance,
+    )
     from usdmat.inference.delight import DelitScan, delight
     from usdmat.inference.registry import load_model
     from usdmat.inference.session import choose_providers, default_threads
@@ -327,12 +333,17 @@ def convert(path_or_scan, out_dir, *, name=None, ppi=None, illumination="auto", 
     del scan  # a 22 MP scan is 270 MB; the caller's own Scan (if any) is untouched
 
     t0 = time.perf_counter()
-    svbsdf = estimate_svbsdf(delit, model=svbsdf_model, tile=tile, progress=progress,
-                             metadata={"models": {k: v["version"] for k, v in models.items()}})
-    svbsdf = gate_svbsdf(svbsdf, calibration)
+    svbsdf_meta = {"models": {k: v["version"] for k, v in models.items()}}
+    if calibration.svbsdf_needed:
+        svbsdf = estimate_svbsdf(delit, model=svbsdf_model, tile=tile, progress=progress, metadata=svbsdf_meta)
+        svbsdf = gate_svbsdf(svbsdf, calibration)
+        stages.append("svbsdf")
+    else:
+        # every map M_BSDF makes would ship as its default: running the network would change nothing
+        svbsdf = default_svbsdf(delit, calibration, {**svbsdf_meta, "skipped": "no M_BSDF map beats its default "
+                                                     "on the calibration's held-out sets"})
     timings["svbsdf"] = time.perf_counter() - t0
     timings.update(svbsdf.metadata.get("timings", {}))
-    stages.append("svbsdf")
     map_sources = map_provenance(calibration, delighted=decision["illumination"] == "directional")
     delit_details = dict(delit.details)
     del delit

@@ -36,6 +36,7 @@ __all__ = [
     "Calibration",
     "MapGate",
     "blend_albedo",
+    "default_svbsdf",
     "gate_svbsdf",
     "load_calibration",
     "map_provenance",
@@ -112,6 +113,11 @@ class Calibration:
 
     def gate(self, name: str) -> MapGate:
         return self.gates[name]
+
+    @property
+    def svbsdf_needed(self) -> bool:
+        """False when every map M_BSDF makes ships as its default, so the network need not run."""
+        return any(self.gates[m].weight > 0 for m in MAP_NAMES if m != "albedo")
 
     @classmethod
     def uncalibrated(cls, reason: str) -> Calibration:
@@ -207,6 +213,32 @@ def _shrink_normal(normal: np.ndarray, weight: float) -> np.ndarray:
         band /= np.linalg.norm(band, axis=-1, keepdims=True)  # z > 0 for z >= 0 inputs, so never zero
         out[r0:r0 + _BAND] = band
     return out
+
+
+def default_svbsdf(delit, calibration: Calibration, metadata: dict | None = None):
+    """The Svbsdf that ships when no M_BSDF map is trusted: the delit albedo, the flat normal, the calibrated
+    constant roughness and specular, T = 0 and O = 1.
+
+    Parameters
+    ----------
+    delit : usdmat.inference.delight.DelitScan
+    calibration : Calibration
+    metadata : dict for `Svbsdf.metadata`
+    """
+    from usdmat.material import METRES_PER_INCH, Svbsdf
+
+    h, w = delit.albedo.shape[:2]
+    normal = np.zeros((h, w, 3), np.float32)
+    normal[..., 2] = 1.0
+
+    def constant(name):
+        c = calibration.gate(name).constant
+        return np.full((h, w), UNCALIBRATED_CONSTANT if c is None else c, np.float32)
+
+    return Svbsdf(albedo=delit.albedo, normal=normal, roughness=constant("roughness"),
+                  specular=constant("specular"), transmittance=np.zeros((h, w), np.float32),
+                  opacity=np.ones((h, w), bool), texel_size=METRES_PER_INCH / delit.ppi,
+                  metadata=dict(metadata or {}))
 
 
 def gate_svbsdf(svbsdf, calibration: Calibration):

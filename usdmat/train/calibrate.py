@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from usdmat.errors import InputError, ModelError
+from usdmat.errors import InputError
 
 __all__ = ["WEIGHTS", "choose_weight", "fit_calibration"]
 
@@ -28,7 +28,9 @@ WEIGHTS = tuple(round(0.1 * i, 1) for i in range(11))
 _HARM_DB = 0.5
 _ALBEDO_TOLERANCE_DB = 0.3
 _HARM_FRACTION = 1.0 / 12.0
-_PSNR_CAP = 100.0
+# PSNR of a scan that needs no delighting is infinite (I_l == I_d for diffuse-lit samples); above 50 dB a change
+# is below the quantisation of an 8-bit texture, so scores are capped there rather than at infinity
+_PSNR_CAP = 50.0
 
 
 def choose_weight(scores: dict, *, tolerance: float = 0.0, harm: float | None = None,
@@ -74,13 +76,17 @@ def _psnr_srgb(reference_srgb: np.ndarray, test_linear: np.ndarray) -> float:
     return min(float(value), _PSNR_CAP) if math.isfinite(value) else _PSNR_CAP
 
 
-def _reason(name: str, weight: float, figures: dict, unit: str) -> str:
+def _reason(weight: float, figures: dict, unit: str) -> str:
+    """One line for the report (scores are higher-is-better, so errors read as "better/worse by")."""
+    def change(delta):
+        return f"{'better' if delta > 0 else 'worse'} by {abs(delta):.3g} {unit}"
+
     if weight == 0:
-        worst = min(figures.items(), key=lambda kv: kv[1]["full"] - kv[1]["default"])
-        return (f"default: the estimate did not beat it on every held-out set (on {worst[0]}, full estimate "
-                f"{worst[1]['full'] - worst[1]['default']:+.3g} {unit})")
-    gains = ", ".join(f"{k} {v['gain']:+.3g}" for k, v in figures.items())
-    return f"estimated at weight {weight:g}: held-out gain over the default {gains} ({unit})"
+        name, worst = min(figures.items(), key=lambda kv: kv[1]["full"] - kv[1]["default"])
+        return (f"default: the estimate did not beat it on every held-out set (at full weight, "
+                f"{change(worst['full'] - worst['default'])} on {name})")
+    gains = ", ".join(f"{k} {change(v['gain'])}" for k, v in figures.items())
+    return f"estimated at weight {weight:g}; against the default on held-out sets: {gains}"
 
 
 def fit_calibration(datasets, models_dir=None, *, limit: int | None = None, coarse: bool = True,
@@ -102,7 +108,7 @@ def fit_calibration(datasets, models_dir=None, *, limit: int | None = None, coar
     """
     from usdmat.capture.scan import Scan
     from usdmat.color import srgb_to_linear
-    from usdmat.inference.confidence import (MAP_NAMES, Calibration, MapGate, _shrink_normal, blend_albedo)
+    from usdmat.inference.confidence import MAP_NAMES, Calibration, MapGate, _shrink_normal, blend_albedo
     from usdmat.inference.delight import DelitScan, delight
     from usdmat.inference.registry import load_model
     from usdmat.inference.svbsdf import estimate_svbsdf
@@ -178,17 +184,17 @@ def fit_calibration(datasets, models_dir=None, *, limit: int | None = None, coar
             done += 1
             if progress:
                 progress(done, total)
-        for m in scores:
-            scores[m][name] = np.asarray(rows[m], np.float64)
+        for m, per_set in scores.items():
+            per_set[name] = np.asarray(rows[m], np.float64)
 
-    units = {"albedo": "dB PSNR", "normal": "-deg", "roughness": "-L1", "specular": "-L1",
-             "transmittance": "-L1", "opacity": "Jaccard"}
-    gates = {"albedo": MapGate(w_albedo, None, fig_albedo, _reason("albedo", w_albedo, fig_albedo, units["albedo"]))}
+    units = {"albedo": "dB PSNR", "normal": "deg mean angle", "roughness": "L1", "specular": "L1",
+             "transmittance": "L1", "opacity": "Jaccard"}
+    gates = {"albedo": MapGate(w_albedo, None, fig_albedo, _reason(w_albedo, fig_albedo, units["albedo"]))}
     for m, per_set in scores.items():
         w, figures = choose_weight(per_set)
         if m == "opacity" and 0 < w < 0.5:
             w = 0.0  # opacity is binary: below 0.5 it is the default
-        gates[m] = MapGate(w, constants.get(m), figures, _reason(m, w, figures, units[m]))
+        gates[m] = MapGate(w, constants.get(m), figures, _reason(w, figures, units[m]))
     return Calibration(
         gates=gates, models={"delight": dm.info.sha256, "svbsdf": sm.info.sha256},
         datasets=tuple(str(Path(f)) for f in datasets),
