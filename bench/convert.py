@@ -342,6 +342,10 @@ def main(argv=None) -> int:
         shape = (args.size, args.size)
         total_flops, passes = 0.0, []
         for kind in ("delight", "svbsdf"):
+            if f"{kind}.fine" not in t and f"{kind}.network" not in t:
+                # the calibration gates (usdmat.inference.confidence) can make a network's run pointless
+                print(f"  {kind}: not run (its maps ship as their defaults: see report.json extra.maps)")
+                continue
             info = load_model(kind, models_dir=folder, threads=args.threads).info
             plans = [("fine", shape)]
             if kind == "delight":
@@ -366,6 +370,9 @@ def main(argv=None) -> int:
               f"(before the conversion {gflops_before:.1f}, after it {gflops_after:.1f}; the higher one is used)")
         print(f"FLOP floor {floor:.1f} s; measured inference {inference:.1f} s; ratio {inference / floor:.2f}")
 
+        if not passes:
+            print("no network ran: nothing to compare with PyTorch")
+            return 0
         kind, _, plan, _ = passes[0]
         cmp = ort_vs_torch(Path(load_model(kind, models_dir=folder).info.path), plan.tile_shape, args.threads)
         if "ratio" in cmp:
