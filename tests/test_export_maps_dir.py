@@ -146,3 +146,30 @@ def test_unreadable_map_is_an_input_error(tmp_path, rgb):
     (tmp_path / "x_roughness.png").write_bytes(b"\x89PNG\r\n\x1a\n truncated")
     with pytest.raises(InputError, match="x_roughness.png"):
         read_maps_dir(tmp_path)
+
+
+def test_normals_pointing_into_the_surface_are_a_warning_then_an_error(tmp_path, rgb):
+    from usdmat.export.maps_dir import read_maps_dir
+
+    _write(tmp_path, "m_basecolor.png", rgb)
+    encoded = np.empty((24, 32, 3), np.float32)
+    encoded[...] = (0.5, 0.5, 1.0)
+    encoded[0, :3] = (0.0, 0.0, 0.0)  # three black pixels: (-1, -1, -1) once decoded
+    _write(tmp_path, "m_normal.png", encoded)
+    s = read_maps_dir(tmp_path)
+    assert_close(s.normal[0, :3], np.tile([0.0, 0.0, 1.0], (3, 1)), "uint8")  # replaced by a flat normal
+    [finding] = s.metadata["findings"]
+    assert finding["severity"] == "warning" and finding["rule"] == "maps:NormalMap"
+    assert finding["message"].startswith("m_normal.png: 3 pixel(s)")
+    _write(tmp_path, "m_normal.png", np.zeros((24, 32, 3), np.float32))  # all black: the all-zero map
+    with pytest.raises(InputError, match="100% of the normal map's pixels point into or along the surface"):
+        read_maps_dir(tmp_path)
+
+
+def test_maps_ppi_outside_the_plausible_range(tmp_path, rgb):
+    from usdmat.export.maps_dir import read_maps_dir
+
+    _write(tmp_path, "m_basecolor.png", rgb, ppi=20.0)
+    with pytest.raises(InputError, match="the resolution the file records .*20 PPI is outside .*50-12800"):
+        read_maps_dir(tmp_path)
+    assert read_maps_dir(tmp_path, ppi=50).ppi == pytest.approx(50.0, rel=1e-6)

@@ -545,3 +545,87 @@ def test_atomic_dir(tmp_path):
         pass
     assert _listing(tmp_path) == ["asset", "file"]
 
+
+
+def _dead_pid() -> int:
+    import subprocess
+    import sys
+
+    child = subprocess.Popen([sys.executable, "-c", "pass"])
+    child.wait()
+    return child.pid  # reaped: no process has this id now (reuse within the test is vanishingly unlikely)
+
+
+def test_temporaries_of_dead_writers_are_swept_and_others_kept(tmp_path):
+    dead, alive = _dead_pid(), os.getpid()
+    stale = [f".asset.{dead}.abcd1234.tmp", f".asset.{dead}.zz_90xyz.old", f".report.json.{dead}.q1w2e3r4.tmp.json"]
+    kept = [f".asset.{alive}.abcd1234.tmp",  # a running writer (this process)
+            f".asset.2.{dead}.abcd1234.tmp",  # a temporary of another asset, named "asset.2"
+            ".asset.notes", "asset"]
+    for name in stale[:2] + kept[:2]:
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "partial.png").write_bytes(b"x")
+    for name in stale[2:] + kept[2:]:
+        (tmp_path / name).write_text("x")
+    removed = imageio.atomic.sweep_stale(tmp_path / "asset")
+    assert sorted(p.name for p in removed) == sorted(stale[:2])
+    with imageio.atomic_file(tmp_path / "report.json") as tmp:  # every atomic write sweeps its own target's
+        tmp.write_text("{}")
+    assert _listing(tmp_path) == sorted(kept + ["report.json"])
+
+
+def test_atomic_dir_refuses_a_symbolic_link_and_writes_nothing_through_it(tmp_path):
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "asset").symlink_to(elsewhere, target_is_directory=True)
+    with pytest.raises(ExportError, match="is a symbolic link"), imageio.atomic_dir(out / "asset"):
+        pass
+    assert _listing(out) == ["asset"] and _listing(elsewhere) == []
+
+
+def test_a_full_disk_is_one_export_error_naming_the_file(tmp_path):
+    import errno
+
+    target = tmp_path / "big.png"
+    with pytest.raises(ExportError, match=r"big\.png: cannot write: the disk is full$"), \
+            imageio.atomic_file(target) as tmp:
+        tmp.write_text("x")
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    with pytest.raises(ExportError, match="the disk quota is used up"), imageio.atomic_dir(tmp_path / "asset"):
+        raise OSError(errno.EDQUOT, os.strerror(errno.EDQUOT))
+    assert _listing(tmp_path) == []
+
+
+def test_ppi_range_and_memory_budget(monkeypatch):
+    lo, hi = imageio.PPI_RANGE
+    assert imageio.check_ppi(lo, "x") == lo and imageio.check_ppi(str(hi), "x") == hi
+    for bad in (lo - 1, hi * 1.01, float("nan"), float("inf"), 0, -600):
+        with pytest.raises(InputError, match="outside the plausible range"):
+            imageio.check_ppi(bad, "--ppi")
+    with pytest.raises(InputError, match="must be a number"):
+        imageio.check_ppi("many", "--ppi")
+    monkeypatch.setenv(imageio.MEMORY_ENV, "64")
+    assert imageio.memory_budget() == 64 * 2**20
+    imageio.check_memory(64 * 2**20, "exactly the budget")
+    with pytest.raises(InputError, match=r"needs about 67\.1 MB of memory, more than the 67\.1 MB"):
+        imageio.check_memory(64 * 2**20 + 1, "one byte more")
+    monkeypatch.setenv(imageio.MEMORY_ENV, "lots")
+    from usdmat.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="USDMAT_MEMORY_MB"):
+        imageio.memory_budget()
+    monkeypatch.delenv(imageio.MEMORY_ENV)
+    assert imageio.memory_budget() > 0
+
+
+def test_read_header_decodes_nothing(tmp_path, monkeypatch):
+    path = tmp_path / "s.png"
+    imageio.write_png(path, np.zeros((12, 20, 3), np.float32), ppi=600)
+    monkeypatch.setenv(imageio.MEMORY_ENV, "0.0001")  # 105 bytes: decoding would be refused
+    header = imageio.read_header(path)
+    assert (header.width, header.height, header.channels, header.format) == (20, 12, 3, "png")
+    assert header.ppi == pytest.approx(600, rel=1e-3)
+    with pytest.raises(InputError, match=r"decoding 20x12 pixels needs about .* decompression bomb"):
+        imageio.read_image(path)

@@ -186,6 +186,8 @@ def batch(inputs, library_dir, *, workers=None, scheduler=None, retries=1, threa
     if scheduler is None or models_dir is not None:
         _check_models(models_dir, options)
     _check_some_scan(inputs)
+    if library_dir.exists() and not library_dir.is_dir():
+        raise ExportError(f"{library_dir}: the library folder is a file; choose a folder with -o")
     try:
         library_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

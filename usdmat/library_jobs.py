@@ -307,7 +307,7 @@ def plan_jobs(inputs, library_dir, options: dict, models: dict):
         Every input scan, sorted by name.
     finished : dict of str to JobResult
         name -> "skipped" result for jobs whose asset carries a stamp with the same key, and "failed" results
-        for inputs that could not be read.
+        for inputs that could not be read and for names taken by a symbolic link in the library.
     unmatched : list of (str, str)
         See :func:`expand_inputs`.
     """
@@ -326,6 +326,12 @@ def plan_jobs(inputs, library_dir, options: dict, models: dict):
             continue
         job = Job(name, str(path), digest, job_key(digest, options, models))
         jobs.append(job)
+        target = library_dir / name
+        if target.is_symlink():  # as in `usdmat convert`: never replaced, never written through
+            finished[name] = JobResult(name, job.source, digest, job.key, "failed",
+                                       f"{target}: is a symbolic link (to {os.readlink(target)}); usdmat does not "
+                                       "replace or write through links: remove it", "ExportError")
+            continue
         stamped = stamped_result(library_dir, job, "skipped")
         if stamped is not None:
             finished[name] = stamped

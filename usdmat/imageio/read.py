@@ -231,9 +231,10 @@ def check_memory(nbytes: int, what: str, hint: str = "") -> None:
     """
     budget = memory_budget()
     if nbytes > budget:
-        origin = f"${MEMORY_ENV}" if os.environ.get(MEMORY_ENV, "").strip() else "80% of the available memory"
+        origin = (f"as ${MEMORY_ENV} says" if os.environ.get(MEMORY_ENV, "").strip()
+                  else f"80% of the available memory; set ${MEMORY_ENV} to change it")
         raise InputError(f"{what} needs about {_gb(nbytes)} of memory, more than the {_gb(budget)} usdmat may use "
-                         f"({origin}; set ${MEMORY_ENV} to change it){hint}")
+                         f"({origin}){hint}")
 
 
 # --------------------------------------------------------------------------- reading
