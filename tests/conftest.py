@@ -38,3 +38,22 @@ def heavy_modules_loaded_by(statement: str) -> list[str]:
     code = f"import sys; {statement}; print(','.join(m for m in {HEAVY_MODULES!r} if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     return [m for m in out.split(",") if m]
+
+
+@pytest.fixture(scope="session")
+def gltf_validate():
+    """validate(path) -> the Khronos glTF-Validator's report, installed with npm into a cache folder on first use
+    (tools/gltf_validator.py). Skipped only when node or npm is not installed; a failed install fails the test."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    try:
+        import gltf_validator
+    finally:
+        sys.path.pop(0)
+    try:
+        cache = gltf_validator.ensure_installed()
+    except gltf_validator.ValidatorUnavailable as exc:
+        pytest.skip(f"glTF-Validator not run: {exc}")
+    return lambda path: gltf_validator.validate(path, cache)

@@ -503,12 +503,12 @@ def test_bad_options_are_input_errors(tmp_path, svbsdf, kwargs, match):
 def test_exporter_lookup_finds_builtins_and_rejects_unknown_names():
     from usdmat.export import available_exporters, get_exporter
 
-    for name in ("textures", "usd", "mtlx", "usdz"):
+    for name in ("textures", "usd", "mtlx", "usdz", "gltf"):
         exporter = get_exporter(name)
         assert exporter.name == name and callable(exporter.write)
-    assert set(available_exporters()) >= {"textures", "usd", "mtlx", "usdz"}
-    with pytest.raises(ConfigError, match="unknown exporter 'gltf'.*textures"):
-        get_exporter("gltf")
+    assert set(available_exporters()) >= {"textures", "usd", "mtlx", "usdz", "gltf"}
+    with pytest.raises(ConfigError, match="unknown exporter 'fbx'.*textures"):
+        get_exporter("fbx")
 
 
 def test_exporter_plugin_from_entry_points(tmp_path, svbsdf, monkeypatch):

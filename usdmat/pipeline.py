@@ -189,7 +189,7 @@ def _make_dirs(folder: Path) -> list[Path]:
 
 def convert(path_or_scan, out_dir, *, name=None, ppi=None, illumination="auto", profile="arkit",
             shading="openpbr", geometry="plane", max_texture=None, exr=False, threads=None, models_dir=None,
-            progress=None, coarse=True, tile=None):
+            progress=None, coarse=True, tile=None, formats=None):
     """Convert one flatbed scan into a USD asset folder `out_dir/<name>/`.
 
     Parameters
@@ -216,6 +216,8 @@ def convert(path_or_scan, out_dir, *, name=None, ppi=None, illumination="auto", 
         Stages: "read", "delight", "delight (coarse)", "svbsdf", "export".
     coarse : bool
         Run delighting's multi-scale coarse pass (`usdmat.inference.delight`).
+    formats : sequence of str or None
+        Exporter names for `usdmat.export.export_asset` (None: its defaults); unknown names fail before inference.
     tile : int or None
         Inference tile edge in pixels (memory vs. overlap overhead); None: `usdmat.inference.tiling.DEFAULT_TILE`,
         or one tile for an image that fits in `SINGLE_TILE_MAX_PIXELS` (`plan_for_model`).
@@ -270,6 +272,13 @@ def convert(path_or_scan, out_dir, *, name=None, ppi=None, illumination="auto", 
     out_dir = Path(out_dir).expanduser().resolve()
     _check_target(out_dir, name)
     threads = int(threads) if threads is not None else default_threads()
+    export_kwargs = {}
+    if formats is not None:
+        from usdmat.export import get_exporter
+
+        export_kwargs["formats"] = tuple(formats)
+        for exporter_name in export_kwargs["formats"]:
+            get_exporter(exporter_name)  # ConfigError now, not after minutes of inference
     timings: dict[str, float] = {}
     stages: list[str] = []
     models: dict = {}
@@ -374,7 +383,8 @@ def convert(path_or_scan, out_dir, *, name=None, ppi=None, illumination="auto", 
 
         created = _make_dirs(out_dir)
         report = export_asset(svbsdf, out_dir, name, shading=shading, profile=profile, geometry=geometry,
-                              max_texture=max_texture, exr=exr, provenance=provenance, report_extra=extra)
+                              max_texture=max_texture, exr=exr, provenance=provenance, report_extra=extra,
+                              **export_kwargs)
     except BaseException:
         _cleanup(asset_dir, existed, created, started)
         raise

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 
-__all__ = ["non_negative_int", "positive_float", "positive_int"]
+__all__ = ["format_list", "non_negative_int", "positive_float", "positive_int"]
 
 
 def _whole(text: str) -> int:
@@ -40,3 +40,12 @@ def positive_float(text: str) -> float:
     if not value > 0 or not math.isfinite(value):
         raise argparse.ArgumentTypeError(f"expected a positive number, got {text}")
     return value
+
+
+def format_list(text: str) -> tuple[str, ...]:
+    """Comma-separated exporter names ("usdz,gltf"), with "textures" put first when missing: every other format
+    references or embeds the texture files, and the asset folder always has them."""
+    names = tuple(dict.fromkeys(part.strip() for part in text.split(",") if part.strip()))
+    if not names:
+        raise argparse.ArgumentTypeError(f"expected exporter names separated by commas, got {text!r}")
+    return names if "textures" in names else ("textures", *names)

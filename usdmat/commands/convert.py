@@ -11,12 +11,13 @@ import argparse
 import json
 import sys
 
-from usdmat.commands.argtypes import positive_float, positive_int
+from usdmat.commands.argtypes import format_list, positive_float, positive_int
 
 HELP = "convert one flatbed scan into a USD asset (delight, estimate the SVBSDF, export)"
 EXAMPLE = """\
 usdmat convert examples/scans/denim_directional.png -o out/
 usdmat convert scan.tif -o out/ --name denim --ppi 1200 --illumination directional --geometry cloth
+usdmat convert scan.tif -o out/ --format usdz,gltf
 usdmat convert scan.tif -o out/ --json --quiet > report.json"""
 
 
@@ -36,6 +37,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="preview shape carried by the .usdz (default plane; the .usda has all of them)")
     parser.add_argument("--max-texture", type=positive_int, metavar="N", help="largest texture edge in pixels")
     parser.add_argument("--exr", action="store_true", help="also write the maps as one half-float OpenEXR")
+    parser.add_argument("--format", dest="formats", type=format_list, metavar="LIST",
+                        help="exporters to run, comma-separated (default textures,usd,mtlx,usdz; gltf writes a "
+                             ".glb); the textures are always written")
     parser.add_argument("--threads", type=positive_int, metavar="N",
                         help="inference threads (default: every CPU this process may use)")
     parser.add_argument("--models", metavar="DIR", help="folder with delight.onnx and svbsdf.onnx "
@@ -123,6 +127,8 @@ def run(args: argparse.Namespace) -> int:
     options = {"name": args.name, "ppi": args.ppi, "illumination": args.illumination, "profile": args.profile,
                    "shading": args.shading, "geometry": args.geometry, "max_texture": args.max_texture, "exr": args.exr,
                    "threads": args.threads, "models_dir": args.models, "coarse": not args.no_coarse}
+    if args.formats:
+        options["formats"] = args.formats
     if args.quiet:
         report = convert(args.scan, args.out, **options)
     else:

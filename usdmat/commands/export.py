@@ -11,7 +11,7 @@ import argparse
 import json
 import sys
 
-from usdmat.commands.argtypes import positive_float, positive_int
+from usdmat.commands.argtypes import format_list, positive_float, positive_int
 
 HELP = "export a folder of material maps (<name>_basecolor.png, _normal, ...) as a USD asset"
 EXAMPLE = """\
@@ -38,6 +38,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-texture", type=positive_int, metavar="N",
                         help="largest texture edge in pixels (larger maps are downsampled, physical size kept)")
     parser.add_argument("--exr", action="store_true", help="also write every map into one half-float OpenEXR")
+    parser.add_argument("--format", dest="formats", type=format_list, metavar="LIST",
+                        help="exporters to run, comma-separated (default textures,usd,mtlx,usdz; gltf writes a "
+                             ".glb); the textures are always written")
     parser.add_argument("--16bit", dest="bits16", action="store_true",
                         help="16-bit normal, roughness, specular and transmittance PNGs (base colour stays 8-bit)")
     parser.add_argument("--json", action="store_true", help="print report.json's content on stdout")
@@ -58,6 +61,7 @@ def run(args: argparse.Namespace) -> int:
 
     svbsdf = read_maps_dir(args.maps, ppi=args.ppi)
     name = args.name or _default_name(svbsdf, args.maps)
+    extra_kwargs = {"formats": args.formats} if args.formats else {}
     report = export_asset(
         svbsdf,
         args.out,
@@ -70,6 +74,7 @@ def run(args: argparse.Namespace) -> int:
         bits=16 if args.bits16 else 8,
         provenance={"source": str(args.maps)},
         report_extra={"command": "export"},
+        **extra_kwargs,
     )
     if args.json:
         json.dump(report.to_json(), sys.stdout, indent=2)

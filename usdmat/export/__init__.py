@@ -1,6 +1,6 @@
 """Maps to asset: `export_asset` writes `OUT/<name>/` (ARCHITECTURE section 4) through pluggable exporters.
 
-Exporters are looked up by name in the entry-point group `usdmat.exporters` (built-ins: textures, usd, mtlx, usdz),
+Exporters are looked up by name in the entry-point group `usdmat.exporters` (built-ins: textures, usd, mtlx, usdz, gltf),
 so a studio can add its own without forking: a class with a `name` attribute and
 `write(svbsdf, asset_dir, name, options) -> dict[role, relative path]`. When usdmat runs from a source tree without
 installed metadata, the built-ins are found directly.
@@ -38,6 +38,7 @@ BUILTIN_EXPORTERS = {
     "usd": "usdmat.export.usd:UsdExporter",
     "mtlx": "usdmat.export.mtlx:MtlxExporter",
     "usdz": "usdmat.export.usdz:UsdzExporter",
+    "gltf": "usdmat.export.gltf:GltfExporter",
 }
 DEFAULT_FORMATS = ("textures", "usd", "mtlx", "usdz")
 _NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,127}$")
