@@ -13,7 +13,7 @@ install: $(BIN)/python
 	$(BIN)/pip install --quiet -e .
 
 install-dev: $(BIN)/python
-	$(BIN)/pip install --quiet -e ".[train,eval,dev]"
+	$(BIN)/pip install --quiet -e ".[train,eval,preview,dev]"
 
 # Main job on the bundled example scan (a synthetic directional-light denim scan made with `usdmat synth`).
 demo: install

@@ -2,8 +2,14 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
+
+# Converting with the default rendered preview costs seconds per asset: tests that want it pass preview=True.
+# Set before any batch test starts its Dask workers, which inherit it.
+os.environ["USDMAT_PREVIEW"] = "0"
 
 # Absolute / relative tolerances by what is compared. Say which row a test uses.
 TOL = {

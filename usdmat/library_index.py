@@ -43,7 +43,8 @@ _PLACED = ("done", "skipped")
 
 
 def write_thumbnail(asset_dir, name: str, *, size: int = THUMBNAIL_SIZE) -> Path | None:
-    """Write `asset_dir/thumbnail.png`, the base colour (with its opacity alpha) shrunk to `size` pixels.
+    """Write `asset_dir/thumbnail.png`: the rendered `preview.png` (usdmat.preview) when the asset has one, else the
+    base colour (with its opacity alpha), shrunk to `size` pixels.
 
     Parameters
     ----------
@@ -67,7 +68,9 @@ def write_thumbnail(asset_dir, name: str, *, size: int = THUMBNAIL_SIZE) -> Path
     import OpenImageIO as oiio
 
     asset_dir = Path(asset_dir)
-    source = asset_dir / "textures" / f"{name}_basecolor.png"
+    source = asset_dir / "preview.png"
+    if not source.is_file():
+        source = asset_dir / "textures" / f"{name}_basecolor.png"
     if not source.is_file():
         candidates = sorted((asset_dir / "textures").glob("*basecolor*.png"))
         if not candidates:

@@ -189,7 +189,7 @@ def _make_dirs(folder: Path) -> list[Path]:
 
 def convert(path_or_scan, out_dir, *, name=None, ppi=None, illumination="auto", profile="arkit",
             shading="openpbr", geometry="plane", max_texture=None, exr=False, threads=None, models_dir=None,
-            progress=None, coarse=True, tile=None, formats=None):
+            progress=None, coarse=True, tile=None, formats=None, preview=None):
     """Convert one flatbed scan into a USD asset folder `out_dir/<name>/`.
 
     Parameters
@@ -218,6 +218,8 @@ def convert(path_or_scan, out_dir, *, name=None, ppi=None, illumination="auto", 
         Run delighting's multi-scale coarse pass (`usdmat.inference.delight`).
     formats : sequence of str or None
         Exporter names for `usdmat.export.export_asset` (None: its defaults); unknown names fail before inference.
+    preview : bool or None
+        Render `preview.png` with Mitsuba (usdmat.preview): True, False, or None for "when Mitsuba is installed".
     tile : int or None
         Inference tile edge in pixels (memory vs. overlap overhead); None: `usdmat.inference.tiling.DEFAULT_TILE`,
         or one tile for an image that fits in `SINGLE_TILE_MAX_PIXELS` (`plan_for_model`).
@@ -272,13 +274,12 @@ def convert(path_or_scan, out_dir, *, name=None, ppi=None, illumination="auto", 
     out_dir = Path(out_dir).expanduser().resolve()
     _check_target(out_dir, name)
     threads = int(threads) if threads is not None else default_threads()
-    export_kwargs = {}
-    if formats is not None:
-        from usdmat.export import get_exporter
+    from usdmat.export import DEFAULT_FORMATS, get_exporter
+    from usdmat.preview import with_preview
 
-        export_kwargs["formats"] = tuple(formats)
-        for exporter_name in export_kwargs["formats"]:
-            get_exporter(exporter_name)  # ConfigError now, not after minutes of inference
+    export_kwargs = {"formats": with_preview(DEFAULT_FORMATS if formats is None else tuple(formats), preview)}
+    for exporter_name in export_kwargs["formats"]:
+        get_exporter(exporter_name)  # ConfigError now, not after minutes of inference
     timings: dict[str, float] = {}
     stages: list[str] = []
     models: dict = {}

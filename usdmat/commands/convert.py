@@ -40,6 +40,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--format", dest="formats", type=format_list, metavar="LIST",
                         help="exporters to run, comma-separated (default textures,usd,mtlx,usdz; gltf writes a "
                              ".glb); the textures are always written")
+    parser.add_argument("--preview", action=argparse.BooleanOptionalAction, default=None,
+                        help="render preview.png with Mitsuba 3 (default: when it is installed)")
     parser.add_argument("--threads", type=positive_int, metavar="N",
                         help="inference threads (default: every CPU this process may use)")
     parser.add_argument("--models", metavar="DIR", help="folder with delight.onnx and svbsdf.onnx "
@@ -105,6 +107,8 @@ def _summary(console, report) -> None:
     timings = extra.get("timings", {})
     stage_times = [f"{k} {_seconds(timings[k]).strip()}" for k in ("read", "delight", "svbsdf", "export")
                    if k in timings]
+    if "export.preview" in timings:
+        stage_times.append(f"(preview {_seconds(timings['export.preview']).strip()})")
     table.add_row("time", "  ".join(stage_times) + (f"  | total {_seconds(timings['total']).strip()}"
                                                     if "total" in timings else ""))
     files = data.get("files", {})
@@ -129,6 +133,7 @@ def run(args: argparse.Namespace) -> int:
                    "threads": args.threads, "models_dir": args.models, "coarse": not args.no_coarse}
     if args.formats:
         options["formats"] = args.formats
+    options["preview"] = args.preview
     if args.quiet:
         report = convert(args.scan, args.out, **options)
     else:

@@ -41,6 +41,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--format", dest="formats", type=format_list, metavar="LIST",
                         help="exporters to run, comma-separated (default textures,usd,mtlx,usdz; gltf writes a "
                              ".glb); the textures are always written")
+    parser.add_argument("--preview", action=argparse.BooleanOptionalAction, default=None,
+                        help="render preview.png with Mitsuba 3 (default: when it is installed)")
     parser.add_argument("--16bit", dest="bits16", action="store_true",
                         help="16-bit normal, roughness, specular and transmittance PNGs (base colour stays 8-bit)")
     parser.add_argument("--json", action="store_true", help="print report.json's content on stdout")
@@ -61,7 +63,10 @@ def run(args: argparse.Namespace) -> int:
 
     svbsdf = read_maps_dir(args.maps, ppi=args.ppi)
     name = args.name or _default_name(svbsdf, args.maps)
-    extra_kwargs = {"formats": args.formats} if args.formats else {}
+    from usdmat.export import DEFAULT_FORMATS
+    from usdmat.preview import with_preview
+
+    extra_kwargs = {"formats": with_preview(args.formats or DEFAULT_FORMATS, args.preview)}
     report = export_asset(
         svbsdf,
         args.out,

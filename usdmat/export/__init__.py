@@ -39,6 +39,7 @@ BUILTIN_EXPORTERS = {
     "mtlx": "usdmat.export.mtlx:MtlxExporter",
     "usdz": "usdmat.export.usdz:UsdzExporter",
     "gltf": "usdmat.export.gltf:GltfExporter",
+    "preview": "usdmat.preview.exporter:PreviewExporter",
 }
 DEFAULT_FORMATS = ("textures", "usd", "mtlx", "usdz")
 _NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,127}$")
@@ -152,8 +153,9 @@ def _check_options(name, formats, shading, profile, geometry, bits) -> None:
 
 
 def _ordered(formats) -> list[str]:
-    # textures first (the others point at them, and usdz packages them), then the built-in order, then plug-ins.
-    rank = {n: i for i, n in enumerate(DEFAULT_FORMATS)}
+    # preview first (the USD stages name it as their thumbnail), textures next (the others point at them, and usdz
+    # packages them), then the built-in order, then plug-ins.
+    rank = {n: i for i, n in enumerate(("preview", *DEFAULT_FORMATS))}
     unique = list(dict.fromkeys(formats))
     return sorted(unique, key=lambda n: (rank.get(n, len(rank)), unique.index(n)))
 

@@ -28,7 +28,7 @@ import numpy as np
 
 from usdmat.errors import ConfigError, ExportError
 
-__all__ = ["ALPHA_CUTOFF", "EXTENSIONS_USED", "GltfExporter", "build_gltf", "vertex_tangents"]
+__all__ = ["ALPHA_CUTOFF", "EXTENSIONS_USED", "GltfExporter", "build_gltf", "mesh_arrays", "vertex_tangents"]
 
 ALPHA_CUTOFF = 0.5
 SPECULAR_EXT = "KHR_materials_specular"
@@ -120,7 +120,7 @@ def vertex_tangents(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, nor
     return np.concatenate([tangent, w[:, None]], axis=1).astype(np.float32)
 
 
-def _mesh_arrays(svbsdf, geometry: str) -> dict[str, np.ndarray]:
+def mesh_arrays(svbsdf, geometry: str) -> dict[str, np.ndarray]:
     """Positions, normals, tangents, glTF texcoords (physical scale, top-left origin) and indices of the shape."""
     from usdmat.export.geometry import build_preview, st_scale
 
@@ -185,7 +185,7 @@ def build_gltf(svbsdf, name: str, options, images: dict[str, bytes]):
         return len(accessors) - 1
 
     geometry = getattr(options, "geometry", "plane")
-    arrays = _mesh_arrays(svbsdf, geometry)
+    arrays = mesh_arrays(svbsdf, geometry)
     attributes = g.Attributes(
         POSITION=accessor(arrays["POSITION"], g.VEC3, g.ARRAY_BUFFER, bounds=True),
         NORMAL=accessor(arrays["NORMAL"], g.VEC3, g.ARRAY_BUFFER),

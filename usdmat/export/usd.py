@@ -1,8 +1,10 @@
 """The USD stage of an asset: one Material carrying a UsdPreviewSurface and a MaterialX network, preview meshes in a
 variant set, and the capture provenance as the codeless `UsdmatCaptureAPI` schema (ARCHITECTURE section 4).
 
-Stage rules: upAxis Y, metersPerUnit 1, defaultPrim `/<Name>` (kind component), the Material under `/<Name>/Looks`,
-meshes under `/<Name>/Geom`, doubleSided, bound with MaterialBindingAPI. The MaterialX nodes are authored as plain
+Stage rules: upAxis Y, metersPerUnit 1, defaultPrim `/<Name>` (kind component, assetInfo name / identifier / version,
+and the asset folder's `preview.png` as its UsdMediaAssetPreviewsAPI default thumbnail when there is one), the Material
+under `/<Name>/Looks`, meshes under `/<Name>/Geom`, doubleSided, each bound directly with MaterialBindingAPI (all
+purposes: the one Material carries both the UsdPreviewSurface and the MaterialX render context). The MaterialX nodes are authored as plain
 UsdShade prims (`info:id` = their ND_ node definition) because usd-core has no usdMtlx plug-in (ECOSYSTEM notes).
 
 UsdPreviewSurface has no transmission input, so the transmittance map only reaches renderers through the MaterialX
@@ -260,7 +262,24 @@ def _clear_st_scale(stage, material_path_: str) -> None:
             target.GetAttribute("inputs:scale").Clear()
 
 
-def build_stage(svbsdf, name: str, options, *, shapes=SHAPES, materialx: bool = True, variants: bool = True):
+def _asset_info(root, name: str, identifier: str, thumbnail: str | None) -> None:
+    """assetInfo on the model root, as asset resolvers and browsers read it, and the thumbnail of the asset."""
+    from pxr import Sdf, Usd, UsdMedia
+
+    from usdmat import __version__
+
+    model = Usd.ModelAPI(root)
+    model.SetAssetName(name)
+    model.SetAssetIdentifier(Sdf.AssetPath(identifier))
+    # assets have no revision of their own: the version says which usdmat wrote this one
+    model.SetAssetVersion(__version__)
+    if thumbnail:
+        previews = UsdMedia.AssetPreviewsAPI.Apply(root)
+        previews.SetDefaultThumbnails(UsdMedia.AssetPreviewsAPI.Thumbnails(Sdf.AssetPath("./" + thumbnail)))
+
+
+def build_stage(svbsdf, name: str, options, *, shapes=SHAPES, materialx: bool = True, variants: bool = True,
+                identifier: str | None = None, thumbnail: str | None = None):
     """Build the asset's stage in memory.
 
     Parameters
@@ -277,6 +296,10 @@ def build_stage(svbsdf, name: str, options, *, shapes=SHAPES, materialx: bool = 
         Also author the MaterialX network under `outputs:mtlx:surface`.
     variants : bool
         Put the shapes in the `preview` variant set (True) or author the first one plainly (the usdz form).
+    identifier : str, optional
+        assetInfo identifier: the file the stage is written to (default `<name>.usda`).
+    thumbnail : str, optional
+        Path of a preview image relative to the asset folder, authored as the default thumbnail.
 
     Returns
     -------
@@ -299,6 +322,7 @@ def build_stage(svbsdf, name: str, options, *, shapes=SHAPES, materialx: bool = 
     root = UsdGeom.Xform.Define(stage, f"/{root_name}").GetPrim()
     stage.SetDefaultPrim(root)
     Usd.ModelAPI(root).SetKind(Kind.Tokens.component)
+    _asset_info(root, name, identifier or f"{name}.usda", thumbnail)
     UsdGeom.Scope.Define(stage, f"/{root_name}/Looks")
     UsdGeom.Scope.Define(stage, f"/{root_name}/Geom")
     mat_path = material_path(name)
@@ -366,6 +390,9 @@ class UsdExporter:
 
     def write(self, svbsdf, asset_dir, name: str, options) -> dict[str, str]:
         """Build and write the full stage; returns {"usda": "<name>.usda"}."""
+        from usdmat.preview import PREVIEW_FILE
+
         rel = f"{name}.usda"
-        export_stage(build_stage(svbsdf, name, options), Path(asset_dir) / rel)
+        thumbnail = PREVIEW_FILE if (Path(asset_dir) / PREVIEW_FILE).is_file() else None
+        export_stage(build_stage(svbsdf, name, options, thumbnail=thumbnail), Path(asset_dir) / rel)
         return {"usda": rel}

@@ -49,8 +49,11 @@ class UsdzExporter:
             raise ExportError(f"cannot package {name}.usdz: missing textures {', '.join(missing)} "
                               "(run the 'textures' exporter first)")
         geometry = getattr(options, "geometry", "plane")
+        from usdmat.preview import PREVIEW_FILE
+
+        thumbnail = PREVIEW_FILE if (root / PREVIEW_FILE).is_file() else None  # packaged with the textures
         stage = build_stage(svbsdf, name, options, shapes=(geometry,), materialx=(profile == "full"),
-                            variants=False)
+                            variants=False, identifier=f"{name}.usdz", thumbnail=thumbnail)
         # Named <name>.usdc so the package root is <name>.usdc; the full asset's <name>.usda is a different file.
         source = root / f"{name}.usdc"
         if source.exists():
