@@ -67,7 +67,9 @@ def validate(path, cache: Path | None = None) -> dict:
 def summary(report: dict) -> str:
     """One line per issue and a count line, as the validator names them."""
     issues = report["issues"]
-    lines = [f"{m['severity']} {m['code']} {m.get('pointer', '')}: {m['message']}" for m in issues["messages"]]
+    names = {0: "error", 1: "warning", 2: "info", 3: "hint"}
+    lines = [f"{names.get(m['severity'], m['severity'])} {m['code']} {m.get('pointer', '')}: {m['message']}"
+             for m in issues["messages"]]
     lines.append(f"{report.get('validatorVersion', '?')}: {issues['numErrors']} errors, "
                  f"{issues['numWarnings']} warnings, {issues['numInfos']} infos, {issues['numHints']} hints")
     return "\n".join(lines)

@@ -162,7 +162,7 @@ def _hero_scene(mi, svbsdf, bsdf, geometry: str, width: int, height: int, spp: i
     film, sampler = _film(width, height, spp)
     return {
         "type": "scene",
-        "integrator": {"type": "path", "max_depth": 4},
+        "integrator": {"type": "path", "max_depth": 3},
         "sensor": {"type": "perspective", "fov": fov, "fov_axis": "smaller",
                    "to_world": T().look_at(origin=origin.tolist(), target=centre.tolist(), up=[0, 1, 0]),
                    "film": film, "sampler": sampler},
@@ -195,7 +195,7 @@ def _flat_scene(mi, svbsdf, bsdf, tile: int, spp: int, azimuth: float | None) ->
     film, sampler = _film(tile, tile, spp)
     scene = {
         "type": "scene",
-        "integrator": {"type": "path", "max_depth": 4},
+        "integrator": {"type": "path", "max_depth": 3},
         "sensor": {"type": "orthographic",
                    "to_world": T().look_at(origin=[0, side * 4, 0], target=[0, 0, 0], up=[0, 0, -1])
                    @ T().scale([side / 2, side / 2, 1]),
