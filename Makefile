@@ -3,7 +3,7 @@ PYTHON ?= python3.11
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 
-.PHONY: demo test install install-dev lint bench clean
+.PHONY: demo test test-blender install install-dev lint bench clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -22,6 +22,12 @@ demo: install
 
 test: install-dev
 	$(BIN)/python -m pytest tests
+
+# Blender's bpy needs numpy < 2, so it gets a venv of its own; the test drives it through a subprocess.
+test-blender: install-dev
+	test -x .venv-blender/bin/python || $(PYTHON) -m venv .venv-blender
+	.venv-blender/bin/pip install --quiet bpy==5.0.1
+	USDMAT_BLENDER_PYTHON=.venv-blender/bin/python $(BIN)/python -m pytest -m blender tests/test_blender.py
 
 lint: install-dev
 	$(BIN)/ruff check usdmat tests bench

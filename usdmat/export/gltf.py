@@ -44,11 +44,19 @@ def _pygltflib():
     return pygltflib
 
 
-def _png(pixels: np.ndarray) -> bytes:
-    """8-bit PNG bytes of (H, W) or (H, W, C) float pixels in [0, 1], written as given (no colour transform)."""
+def _codes(plane) -> np.ndarray:
+    """(H, W) uint8 codes of a float plane in [0, 1] (clipped), no colour transform; uint8 input is kept."""
+    plane = np.asarray(plane)
+    if plane.dtype == np.uint8:
+        return plane
+    return np.round(np.clip(plane, 0.0, 1.0) * np.float32(255.0)).astype(np.uint8)
+
+
+def _png(planes: list[np.ndarray]) -> bytes:
+    """8-bit PNG bytes of 3 or 4 (H, W) planes (float in [0, 1] or uint8), stacked as RGB(A)."""
     from PIL import Image
 
-    arr = np.round(np.clip(pixels, 0.0, 1.0) * 255.0).astype(np.uint8)
+    arr = np.stack([_codes(p) for p in planes], axis=-1)
     buf = io.BytesIO()
     Image.fromarray(arr).save(buf, format="PNG", compress_level=3)
     return buf.getvalue()
@@ -70,13 +78,13 @@ def _texture_bytes(svbsdf, asset_dir: Path, name: str, options) -> dict[str, byt
         for role in ("basecolor", "normal"):
             images[role] = (source / files[role]).read_bytes()
     h, w = svbsdf.shape
-    rough = np.asarray(svbsdf.roughness, np.float32)
-    images["metallic_roughness"] = _png(np.stack([np.ones((h, w), np.float32), rough,
-                                                  np.zeros((h, w), np.float32)], -1))
+    # uint8 planes, so a 22 MP map costs 22 MB per channel here, not 88
+    ones, zeros = np.full((h, w), 255, np.uint8), np.zeros((h, w), np.uint8)
+    images["metallic_roughness"] = _png([ones, svbsdf.roughness, zeros])
     for role, plane in (("specular", svbsdf.specular), ("transmittance", svbsdf.transmittance)):
-        plane = np.asarray(plane, np.float32)
         # the extensions read the alpha channel; RGB repeats it so the image is viewable on its own
-        images[role] = _png(np.repeat(plane[..., None], 4, axis=-1))
+        coded = _codes(plane)
+        images[role] = _png([coded] * 4)
     return images
 
 
