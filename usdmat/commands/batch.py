@@ -44,6 +44,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                       help="preview shape carried by each .usdz (default plane)")
     conv.add_argument("--max-texture", type=positive_int, metavar="N", help="largest texture edge in pixels")
     conv.add_argument("--exr", action="store_true", default=None, help="also write the maps as one half-float EXR")
+    conv.add_argument("--preview", action=argparse.BooleanOptionalAction, default=None,
+                      help="render each preview.png (and so its thumbnail) with Mitsuba 3 (default: when installed)")
     conv.add_argument("--no-coarse", action="store_true", default=None,
                       help="skip delighting's multi-scale coarse pass")
     conv.add_argument("--models", metavar="DIR", help="folder with delight.onnx and svbsdf.onnx "
@@ -58,7 +60,7 @@ def convert_options(args: argparse.Namespace) -> dict:
     given = {
         "ppi": args.ppi, "illumination": args.illumination, "profile": args.profile, "shading": args.shading,
         "geometry": args.geometry, "max_texture": args.max_texture, "exr": args.exr, "models_dir": args.models,
-        "coarse": False if args.no_coarse else None,
+        "coarse": False if args.no_coarse else None, "preview": args.preview,
     }
     return {k: v for k, v in given.items() if v is not None}
 
