@@ -277,8 +277,8 @@ def convert(path_or_scan, out_dir, *, name=None, ppi=None, illumination="auto", 
     from usdmat.export import DEFAULT_FORMATS, get_exporter
     from usdmat.preview import with_preview
 
-    export_kwargs = {"formats": with_preview(DEFAULT_FORMATS if formats is None else tuple(formats), preview)}
-    for exporter_name in export_kwargs["formats"]:
+    formats = with_preview(DEFAULT_FORMATS if formats is None else tuple(formats), preview)
+    for exporter_name in formats:
         get_exporter(exporter_name)  # ConfigError now, not after minutes of inference
     timings: dict[str, float] = {}
     stages: list[str] = []
@@ -385,7 +385,7 @@ def convert(path_or_scan, out_dir, *, name=None, ppi=None, illumination="auto", 
         created = _make_dirs(out_dir)
         report = export_asset(svbsdf, out_dir, name, shading=shading, profile=profile, geometry=geometry,
                               max_texture=max_texture, exr=exr, provenance=provenance, report_extra=extra,
-                              **export_kwargs)
+                              formats=formats)
     except BaseException:
         _cleanup(asset_dir, existed, created, started)
         raise

@@ -1,8 +1,8 @@
 """Maps to asset: `export_asset` writes `OUT/<name>/` (ARCHITECTURE section 4) through pluggable exporters.
 
-Exporters are looked up by name in the entry-point group `usdmat.exporters` (built-ins: textures, usd, mtlx, usdz, gltf),
-so a studio can add its own without forking: a class with a `name` attribute and
-`write(svbsdf, asset_dir, name, options) -> dict[role, relative path]`. When usdmat runs from a source tree without
+Exporters are looked up by name in the entry-point group `usdmat.exporters` (built-ins: textures, usd, mtlx, usdz,
+gltf, and preview from usdmat.preview), so a studio can add its own without forking: a class with a `name`
+attribute and `write(svbsdf, asset_dir, name, options) -> dict[role, relative path]`. When usdmat runs from a source tree without
 installed metadata, the built-ins are found directly.
 
 The whole asset is written into a temporary sibling folder and renamed into place only when every exporter
