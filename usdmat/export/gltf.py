@@ -14,7 +14,8 @@ Mapping of the maps (usdmat.material) onto glTF's PBR model:
 
 Geometry: the `options.geometry` shape in metres, +Y up (glTF's own frame). UVs are scaled so one texel keeps its
 real size (the USD stage does this with a UsdTransform2d; glTF core has none, so the scale is baked into TEXCOORD_0)
-and flipped to glTF's top-left origin. The file is assembled with pygltflib and written atomically.
+and flipped to glTF's top-left origin. NORMAL and TANGENT are written, so no loader has to generate a tangent
+space of its own. The file is assembled with pygltflib and written atomically.
 """
 
 from __future__ import annotations
