@@ -46,10 +46,7 @@ def heavy_modules_loaded_by(statement: str) -> list[str]:
     return [m for m in out.split(",") if m]
 
 
-@pytest.fixture(scope="session")
-def gltf_validate():
-    """validate(path) -> the Khronos glTF-Validator's report, installed with npm into a cache folder on first use
-    (tools/gltf_validator.py). Skipped only when node or npm is not installed; a failed install fails the test."""
+def _gltf_tools():
     import sys
     from pathlib import Path
 
@@ -58,8 +55,32 @@ def gltf_validate():
         import gltf_validator
     finally:
         sys.path.pop(0)
+    return gltf_validator
+
+
+@pytest.fixture(scope="session")
+def gltf_validate():
+    """validate(path) -> the Khronos glTF-Validator's report, installed with npm into a cache folder on first use
+    (tools/gltf_validator.py). Skipped only when node or npm is not installed; a failed install fails the test."""
+    tools = _gltf_tools()
     try:
-        cache = gltf_validator.ensure_installed()
-    except gltf_validator.ValidatorUnavailable as exc:
+        cache = tools.ensure_installed()
+    except tools.ValidatorUnavailable as exc:
         pytest.skip(f"glTF-Validator not run: {exc}")
-    return lambda path: gltf_validator.validate(path, cache)
+    return lambda path: tools.validate(path, cache)
+
+
+@pytest.fixture(scope="session")
+def three_load():
+    """load(path) -> what three.js's GLTFLoader read from a .glb in headless Chromium (tools/gltf_validator.py).
+    Skipped only when node, npm or chromium is not installed."""
+    import shutil
+
+    tools = _gltf_tools()
+    if not (shutil.which("chromium") or shutil.which("chromium-browser")):
+        pytest.skip("three.js GLTFLoader check not run: chromium is not installed (Debian: apt-get install chromium)")
+    try:
+        cache = tools.ensure_installed()
+    except tools.ValidatorUnavailable as exc:
+        pytest.skip(f"three.js GLTFLoader check not run: {exc}")
+    return lambda path: tools.load_in_three(path, cache)

@@ -178,6 +178,18 @@ def test_khronos_validator_reports_no_errors_or_warnings(tmp_path, svbsdf, gltf_
     assert report["info"]["extensionsUsed"] == list(EXTENSIONS_USED)
 
 
+def test_threejs_gltfloader_in_chromium_reads_the_cutout_and_every_map(assets, svbsdf, three_load):
+    result = three_load(assets[NAME])
+    assert result["ok"], result
+    assert result["meshes"] == 1 and result["type"] == "MeshPhysicalMaterial"  # KHR_materials_specular read
+    assert result["alphaTest"] == 0.5 and result["side"] == 2, "MASK cut-out and THREE.DoubleSide"
+    for key in ("map", "normalMap", "roughnessMap", "metalnessMap", "specularIntensityMap", "tangents"):
+        assert result[key], key
+    w, h = svbsdf.physical_size
+    assert_close(result["size"], [w, h, 0.0], "float32")
+    assert result["mapSize"] == [64, 48]
+
+
 def test_cli_export_formats_usdz_and_gltf(tmp_path, capsys):
     rc = cli.main(["export", str(ROOT / "examples" / "maps"), "-o", str(tmp_path), "--format", "usdz,gltf",
                    "--json"])

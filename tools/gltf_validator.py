@@ -1,10 +1,10 @@
-"""Run the Khronos glTF-Validator (npm `gltf-validator`, pinned in tools/gltf_validator/package.json) on a file.
+"""Check a .glb with JavaScript tools: the Khronos glTF-Validator, and three.js's GLTFLoader in headless Chromium.
 
-The validator is a JavaScript package, so it is installed with npm into a cache folder outside the package
-($USDMAT_NODE_CACHE, default `.cache/gltf-validator` in the repository; ignored by git) on first use, and run with
-node. usdmat itself never needs it: the tests and this script do.
+Both are npm packages, pinned in tools/node/package.json, installed with npm into a cache folder outside the package
+($USDMAT_NODE_CACHE, default `.cache/node` in the repository; ignored by git) on first use, and run with node and
+Debian's `chromium`. usdmat itself never needs them: the tests and this script do.
 
-    python tools/gltf_validator.py out/demo/denim_directional/denim_directional.glb
+    python tools/gltf_validator.py out/demo/denim_directional/denim_directional.glb [--three]
 """
 
 from __future__ import annotations
@@ -14,15 +14,18 @@ import os
 import shutil
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-SOURCE = HERE / "gltf_validator"
-DEFAULT_CACHE = HERE.parent / ".cache" / "gltf-validator"
+SOURCE = HERE / "node"
+DEFAULT_CACHE = HERE.parent / ".cache" / "node"
+CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--use-gl=swiftshader", "--enable-unsafe-swiftshader",
+                  "--allow-file-access-from-files", "--virtual-time-budget=30000", "--dump-dom")
 
 
 class ValidatorUnavailable(RuntimeError):
-    """node or npm is not installed."""
+    """node, npm or chromium is not installed."""
 
 
 def cache_dir() -> Path:
@@ -30,7 +33,7 @@ def cache_dir() -> Path:
 
 
 def ensure_installed(cache: Path | None = None) -> Path:
-    """Install the pinned validator into `cache` (once; the package.json copy says which version is there).
+    """Install the pinned packages into `cache` (once; the package.json copy says which versions are there).
 
     Returns the cache folder. Raises ValidatorUnavailable without node or npm, RuntimeError when npm fails.
     """
@@ -41,7 +44,7 @@ def ensure_installed(cache: Path | None = None) -> Path:
     wanted = (SOURCE / "package.json").read_text()
     installed = cache / "package.json"
     if (installed.is_file() and installed.read_text() == wanted
-            and (cache / "node_modules" / "gltf-validator" / "package.json").is_file()):
+            and all((cache / "node_modules" / p / "package.json").is_file() for p in ("gltf-validator", "three"))):
         return cache
     cache.mkdir(parents=True, exist_ok=True)
     installed.write_text(wanted)
@@ -49,7 +52,7 @@ def ensure_installed(cache: Path | None = None) -> Path:
                           capture_output=True, text=True, timeout=300, check=False)
     if done.returncode != 0:
         installed.unlink(missing_ok=True)
-        raise RuntimeError(f"npm install of gltf-validator failed:\n{done.stderr[-2000:]}")
+        raise RuntimeError(f"npm install of {SOURCE / 'package.json'} failed:\n{done.stderr[-2000:]}")
     return cache
 
 
@@ -64,6 +67,34 @@ def validate(path, cache: Path | None = None) -> dict:
     return json.loads(done.stdout)
 
 
+def load_in_three(path, cache: Path | None = None) -> dict:
+    """What three.js's GLTFLoader made of the .glb at `path`, in headless Chromium (tools/node/gltfloader.html).
+
+    Returns the page's JSON: ok (or error), meshes, the material type, alphaTest, side, which maps are set, whether
+    the geometry has tangents, and the scene's bounding-box size in metres.
+    """
+    import json as _json
+    import re
+
+    browser = shutil.which("chromium") or shutil.which("chromium-browser")
+    if not browser:
+        raise ValidatorUnavailable("chromium is needed to load the asset in three.js (Debian: apt-get install chromium)")
+    cache = ensure_installed(cache)
+    page = (SOURCE / "gltfloader.html").read_text()
+    page = page.replace("THREE_DIR", (cache / "node_modules" / "three").resolve().as_uri())
+    page = page.replace("GLB_URL", Path(path).resolve().as_uri())
+    with tempfile.TemporaryDirectory(prefix="usdmat-three-") as folder:
+        html = Path(folder) / "load.html"
+        html.write_text(page)
+        done = subprocess.run([browser, *CHROMIUM_FLAGS, f"--user-data-dir={folder}/profile", html.as_uri()],
+                              capture_output=True, text=True, timeout=180, check=False)
+    found = re.search(r'<pre id="out">([^<]*)</pre>', done.stdout)
+    if not found or found.group(1) == "pending":
+        raise RuntimeError(f"the GLTFLoader page did not finish (chromium exit {done.returncode}): "
+                           f"{done.stderr.strip()[-1500:]}")
+    return _json.loads(found.group(1).replace("&quot;", '"').replace("&amp;", "&"))
+
+
 def summary(report: dict) -> str:
     """One line per issue and a count line, as the validator names them."""
     issues = report["issues"]
@@ -76,16 +107,20 @@ def summary(report: dict) -> str:
 
 
 def main(argv=None) -> int:
-    args = sys.argv[1:] if argv is None else argv
+    args = sys.argv[1:] if argv is None else list(argv)
+    three = "--three" in args
+    args = [a for a in args if a != "--three"]
     if len(args) != 1:
         print(__doc__, file=sys.stderr)
         return 2
     try:
         report = validate(args[0])
+        print(summary(report))
+        if three:
+            print("three.js GLTFLoader: " + json.dumps(load_in_three(args[0])))
     except (ValidatorUnavailable, RuntimeError) as exc:
         print(f"gltf_validator: {exc}", file=sys.stderr)
         return 2
-    print(summary(report))
     return 1 if report["issues"]["numErrors"] else 0
 
 
