@@ -416,7 +416,9 @@ def _temporaries(out: Path) -> list[str]:
 
 
 def _env(case: Case, marker: Path) -> dict:
-    env = {k: v for k, v in os.environ.items() if not k.startswith(("USDMAT_", "HOSTILE_"))}
+    # the test session's USDMAT_PREVIEW=0 stays (conftest): a rendered preview per run would only add seconds
+    env = {k: v for k, v in os.environ.items()
+           if not k.startswith(("USDMAT_", "HOSTILE_")) or k == "USDMAT_PREVIEW"}
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))
     env.update(case.env)
     if case.kill and case.kill[0] != "batch":
