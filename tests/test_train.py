@@ -21,7 +21,7 @@ from usdmat.color import srgb_to_linear
 from usdmat.errors import ConfigError
 from usdmat.train import losses as L
 from usdmat.train import shading
-from usdmat.train.config import config_from_dict, load_config
+from usdmat.train.config import DelightLoss, config_from_dict, load_config
 from usdmat.train.data import Bank, BankSampler, channel_stats
 from usdmat.train.networks import (
     LEAKY_RELU_GAIN,
@@ -335,7 +335,7 @@ def test_render_loss_zero_for_identical_and_matches_numpy(rng):
 def test_delight_objective_terms():
     torch.manual_seed(0)
     i_l, i_d = torch.rand(2, 3, 32, 32), torch.rand(2, 3, 32, 32)
-    w = L.ImageWeights(l1=1.0, perc=0.0, freq=0.0, adv=0.0, cycle=0.25)
+    w = DelightLoss(l1=1.0, perc=0.0, freq=0.0, adv=0.0, cycle=0.25)
     # perfect generators: every image term is zero
     total, log = L.delight_objective(i_l, i_d, i_d, i_l, w, cyc_l=i_l, cyc_d=i_d)
     assert float(total) == 0.0 and log["cycle"] == 0.0
@@ -597,3 +597,11 @@ def test_torch_free_modules_do_not_import_torch():
             "print('torch' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
     assert out.stdout.strip() == "False"
+
+
+def test_delight_validation_psnr_is_capped_for_identical_images():
+    from usdmat.train.delight_trainer import PSNR_CAP_DB, _capped_psnr
+
+    img = np.full((4, 4, 3), 0.5, np.float32)
+    assert _capped_psnr(img, img) == PSNR_CAP_DB == 100.0
+    assert _capped_psnr(img, img + 0.1) == pytest.approx(20.0, abs=1e-4)

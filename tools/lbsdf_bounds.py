@@ -24,8 +24,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a check
 
 def bank_means(path: Path, count: int = 400) -> tuple[float, float]:
     """Mean roughness and specular over the first `count` samples of a training bank (`usdmat.train.data.Bank`)."""
+    from usdmat.train.data import from_u16
+
     with np.load(path, mmap_mode="r") as bank:
-        rst = bank["rst"][:count].astype(np.float32) / 65535.0
+        rst = from_u16(bank["rst"][:count])
     return float(rst[..., 0].mean()), float(rst[..., 1].mean())
 
 

@@ -42,18 +42,23 @@ def _images(reference, test, what: str, min_side: int = 1) -> tuple[np.ndarray, 
 
 
 def psnr(reference, test) -> float:
-    """Peak signal-to-noise ratio in dB, peak 1.0 (scikit-image).
+    """Peak signal-to-noise ratio in dB, peak 1.0: 10 log10(1 / MSE), the MSE in float64.
+
+    The formula of scikit-image's ``peak_signal_noise_ratio`` (same figures), written out so that the trainer's
+    validation can use it without the ``eval`` extra.
 
     Returns
     -------
     float, dB; ``math.inf`` for identical images (zero error)
+
+    >>> round(psnr(np.zeros((2, 2, 3)), np.full((2, 2, 3), 0.1)), 6)
+    20.0
     """
     a, b = _images(reference, test, "psnr")
     if np.array_equal(a, b):
         return math.inf
-    from skimage.metrics import peak_signal_noise_ratio
-
-    return float(peak_signal_noise_ratio(a.astype(np.float64), b.astype(np.float64), data_range=1.0))
+    mse = np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2)
+    return float(10.0 * np.log10(1.0 / mse))
 
 
 def ssim(reference, test) -> float:

@@ -8,7 +8,8 @@ usable without torch; the torch modules are:
 - `shading`: torch mirror of the eq. (1) BSDF and the elliptical grid mapping
 - `losses`: L1, perceptual stand-in, focal frequency, LSGAN, cycle, the delighting objective, the M_BSDF loss
 - `data`: the rendered-once data bank and the augmenting sampler
-- `loop`: training loops with exact resume
+- `trainer`: the shared training loop with exact resume; `delight_trainer`, `svbsdf_trainer`: one per task;
+  `loop`: `train`, the entry point that picks one
 - `export`: ONNX export with the contract metadata and the parity check
 
 and torch-free: `config` (TOML recipes) and `evaluate` (the paper's tables on ONNX models).

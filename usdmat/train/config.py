@@ -104,9 +104,9 @@ class ModelSection:
 
 @dataclass(frozen=True)
 class DelightLoss:
-    """λ of the paper's delighting objective, plus `clean`: the do-no-harm term (issue 8).
+    """λ of the paper's L_im and L_full (section 4.1; the defaults are its tuned values), plus `clean`.
 
-    `clean` weighs mean |M_D(I_l) − I_l| in image space on the bank's clean samples (little or no shading),
+    `clean` is the do-no-harm term: it weighs mean |M_D(I_l) − I_l| in image space on the bank's clean samples (little or no shading),
     where the right answer is to change nothing.
     """
 

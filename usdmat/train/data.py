@@ -27,7 +27,8 @@ Three sources feed the same bank:
   ``<ext>`` is any format `usdmat.imageio.read_image` reads (png, tif, tiff, exr, jpg). Captures larger than the
   bank size are cut into non-overlapping bank-size tiles; smaller ones are refused.
 
-Images in the bank are sRGB-encoded, as the networks see them (ARCHITECTURE section 3); albedo is linear.
+Images in the bank are sRGB-encoded, as the networks see them (docs/ARCHITECTURE.md, "Map conventions"); albedo
+is linear.
 """
 
 from __future__ import annotations
@@ -49,11 +50,14 @@ __all__ = [
     "MAP_KEYS",
     "Bank",
     "BankSampler",
+    "bank_layers",
     "build_bank",
     "channel_stats",
+    "from_u16",
     "load_or_build_bank",
     "pack_sample",
     "read_real_folder",
+    "to_u16",
 ]
 
 IMAGE_KEYS = ("directional", "diffuse")
@@ -62,8 +66,34 @@ _U16 = 65535.0
 _EXTS = (".png", ".tif", ".tiff", ".exr", ".jpg", ".jpeg")
 
 
-def _u16(x: np.ndarray) -> np.ndarray:
+def to_u16(x: np.ndarray) -> np.ndarray:
+    """[0, 1] float values as the bank stores them: uint16, clipped and rounded (same shape)."""
     return np.round(np.clip(x, 0.0, 1.0) * _U16).astype(np.uint16)
+
+
+def from_u16(x: np.ndarray, dtype=np.float32) -> np.ndarray:
+    """The bank's uint16 values back to [0, 1] floats of `dtype` (same shape).
+
+    >>> from_u16(to_u16(np.array([0.0, 0.5, 1.0]))).round(4).tolist()
+    [0.0, 0.5, 1.0]
+    """
+    return np.asarray(x).astype(dtype) / _U16
+
+
+def bank_layers(arrays: dict, index, image_keys, with_maps: bool) -> dict[str, np.ndarray]:
+    """Float layers of bank samples, channels last: `image_keys` (sRGB [0, 1]), and with maps albedo (linear),
+    normal (unit, as stored), rst (roughness, specular, transmittance in [0, 1]) and opacity (..., 1) {0, 1}.
+
+    `index` is anything that indexes the bank's first axes (an int and two slices for a crop, a slice for several
+    samples).
+    """
+    layers = {k: from_u16(arrays[k][index]) for k in image_keys}
+    if with_maps:
+        layers["albedo"] = from_u16(arrays["albedo"][index])
+        layers["normal"] = arrays["normal"][index].astype(np.float32)
+        layers["rst"] = from_u16(arrays["rst"][index])
+        layers["opacity"] = arrays["opacity"][index].astype(np.float32)[..., None]
+    return layers
 
 
 def pack_sample(directional, diffuse, material, ppi: float, clean: bool, with_maps: bool) -> dict:
@@ -81,14 +111,14 @@ def pack_sample(directional, diffuse, material, ppi: float, clean: bool, with_ma
     normal (S, S, 3) float16, rst (S, S, 3) uint16 (roughness, specular, transmittance), opacity (S, S) bool;
     plus ppi and clean scalars.
     """
-    out = {"directional": _u16(directional), "diffuse": _u16(diffuse),
+    out = {"directional": to_u16(directional), "diffuse": to_u16(diffuse),
            "ppi": np.float32(ppi), "clean": np.bool_(clean)}
     if with_maps:
         if material is None:
             raise InputError("svbsdf training needs ground-truth maps, and this sample has none")
-        out["albedo"] = _u16(material.albedo)
+        out["albedo"] = to_u16(material.albedo)
         out["normal"] = material.normal.astype(np.float16)
-        out["rst"] = _u16(np.stack([material.roughness, material.specular, material.transmittance], axis=-1))
+        out["rst"] = to_u16(np.stack([material.roughness, material.specular, material.transmittance], axis=-1))
         out["opacity"] = np.asarray(material.opacity, dtype=bool)
     return out
 
@@ -139,7 +169,7 @@ def channel_stats(images_u16: np.ndarray) -> tuple[list[float], list[float]]:
     s2 = np.zeros(3)
     count = 0
     for i in range(0, n, 64):
-        chunk = images_u16[i:i + 64].astype(np.float64) / _U16
+        chunk = from_u16(images_u16[i:i + 64], np.float64)
         s += chunk.sum(axis=(0, 1, 2))
         s2 += (chunk * chunk).sum(axis=(0, 1, 2))
         count += chunk.shape[0] * chunk.shape[1] * chunk.shape[2]
@@ -413,12 +443,7 @@ class BankSampler:
             flip_x = bool(self.flips and self.rng.random() < 0.5)
             flip_y = bool(self.flips and self.rng.random() < 0.5)
             sl = (i, slice(y, y + win), slice(x, x + win))
-            layers = {k: a[k][sl].astype(np.float32) / _U16 for k in self.image_keys}
-            if self.with_maps:
-                layers["albedo"] = a["albedo"][sl].astype(np.float32) / _U16
-                layers["normal"] = a["normal"][sl].astype(np.float32)
-                layers["rst"] = a["rst"][sl].astype(np.float32) / _U16
-                layers["opacity"] = a["opacity"][sl].astype(np.float32)[..., None]
+            layers = bank_layers(a, sl, self.image_keys, self.with_maps)
             for k, arr in layers.items():
                 t = torch.from_numpy(np.ascontiguousarray(arr)).permute(2, 0, 1)[None]
                 if win != self.crop:

@@ -10,16 +10,15 @@ All image losses take (N, C, H, W) tensors in the same space (the trainer passes
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import dataclasses
 
 import torch
 from torch.nn import functional as F
 
 from usdmat.train import shading
+from usdmat.train.config import DelightLoss, SvbsdfLoss
 
 __all__ = [
-    "ImageWeights",
-    "SvbsdfWeights",
     "angular_loss",
     "bce_dice_loss",
     "delight_objective",
@@ -130,18 +129,7 @@ def lsgan_g_loss(fake_pred: torch.Tensor) -> torch.Tensor:
     return ((fake_pred - 1.0) ** 2).mean()
 
 
-@dataclass(frozen=True)
-class ImageWeights:
-    """λ of the paper's L_im and L_full (section 4.1); defaults are the paper's tuned values."""
-
-    l1: float = 1.0
-    perc: float = 0.3
-    freq: float = 0.2
-    adv: float = 0.15
-    cycle: float = 0.25
-
-
-def image_loss(pred: torch.Tensor, target: torch.Tensor, w: ImageWeights,
+def image_loss(pred: torch.Tensor, target: torch.Tensor, w: DelightLoss,
                adv: torch.Tensor | None = None) -> tuple[torch.Tensor, dict[str, float]]:
     """L_im = λ1 L1 + λperc L_perc + λfreq L_freq + λadv L_adv; terms with weight 0 are not computed.
 
@@ -166,7 +154,7 @@ def delight_objective(
     i_d: torch.Tensor,
     fake_d: torch.Tensor,
     fake_l: torch.Tensor,
-    w: ImageWeights,
+    w: DelightLoss,
     cyc_l: torch.Tensor | None = None,
     cyc_d: torch.Tensor | None = None,
     adv_d: torch.Tensor | None = None,
@@ -191,7 +179,7 @@ def delight_objective(
     if w.cycle > 0:
         if cyc_l is None or cyc_d is None:
             raise ValueError("cycle weight > 0 needs the cycled images cyc_l and cyc_d")
-        no_adv = ImageWeights(w.l1, w.perc, w.freq, 0.0, w.cycle)
+        no_adv = dataclasses.replace(w, adv=0.0)
         c_d, _ = image_loss(cyc_d, i_d, no_adv)
         c_l, _ = image_loss(cyc_l, i_l, no_adv)
         total = total + w.cycle * (c_d + c_l)
@@ -262,21 +250,8 @@ def render_loss(pred: dict[str, torch.Tensor], gt: dict[str, torch.Tensor], l: t
     return refl + trans
 
 
-@dataclass(frozen=True)
-class SvbsdfWeights:
-    """Weights of the M_BSDF loss terms (see `svbsdf_loss`)."""
-
-    normal: float = 1.0
-    roughness: float = 1.0
-    specular: float = 1.0
-    transmittance: float = 1.0
-    opacity: float = 0.5
-    render: float = 1.0
-    adv: float = 0.05
-
-
 def svbsdf_loss(pred: dict[str, torch.Tensor], target: dict[str, torch.Tensor], albedo: torch.Tensor,
-                w: SvbsdfWeights, l: torch.Tensor, v: torch.Tensor, adv: torch.Tensor | None = None,
+                w: SvbsdfLoss, l: torch.Tensor, v: torch.Tensor, adv: torch.Tensor | None = None,
                 render_stride: int = 1) -> tuple[torch.Tensor, dict[str, float]]:
     """M_BSDF loss: per-map L1 (R, S, T, and the normal's xy), angular error, BCE + Dice on opacity, render, adv.
 
