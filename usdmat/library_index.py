@@ -14,6 +14,7 @@ from pathlib import Path
 
 from usdmat.errors import ExportError
 from usdmat.imageio import atomic_file
+from usdmat.imageio.resize import resize_buf
 
 __all__ = [
     "INDEX_JSON",
@@ -81,8 +82,7 @@ def write_thumbnail(asset_dir, name: str, *, size: int = THUMBNAIL_SIZE) -> Path
     width, height = max(1, round(spec.width * scale)), max(1, round(spec.height * scale))
     if scale < 1.0:
         # triangle: a proper low-pass at a tenth of the default filter's cost (ECOSYSTEM notes)
-        roi = oiio.ROI(0, width, 0, height, 0, 1, 0, spec.nchannels)
-        buf = oiio.ImageBufAlgo.resize(buf, filtername="triangle", roi=roi)
+        buf = resize_buf(buf, width, height, filtername="triangle", error=ExportError)
     target = asset_dir / THUMBNAIL_NAME
     with atomic_file(target) as tmp:
         if not buf.write(str(tmp), oiio.UINT8):

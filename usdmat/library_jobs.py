@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from usdmat.errors import ConfigError
+from usdmat.hashing import file_sha256
 
 __all__ = [
     "SCAN_EXTENSIONS",
@@ -211,12 +212,8 @@ def asset_names(sources) -> dict[str, str]:
 
 
 def content_hash(path) -> str:
-    """sha256 (hex) of a file's bytes, read in 1 MiB blocks so a 200 MB scan costs no memory."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
+    """sha256 (hex) of a file's bytes (`usdmat.hashing.file_sha256`): what identifies a scan in the job key."""
+    return file_sha256(path)
 
 
 def _canonical(value):

@@ -9,7 +9,6 @@ leaves neither file behind.
 from __future__ import annotations
 
 import datetime as _dt
-import hashlib
 import json
 import os
 import shutil
@@ -21,6 +20,7 @@ from pathlib import Path
 
 from usdmat.capture.profiles import ScannerProfile
 from usdmat.errors import InputError, ScannerError
+from usdmat.hashing import file_sha256
 
 __all__ = [
     "DEFAULT_TIMEOUT",
@@ -180,14 +180,6 @@ def _tag_resolution(source: Path, target: Path, ppi: float) -> None:
         raise ScannerError(f"could not write the PPI into the scan: {buf.geterror()}")
 
 
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def acquire(out_path: str | Path, *, device: str | None = None, ppi: int = 600, mode: str = "color", depth: int = 16,
             timeout: float = DEFAULT_TIMEOUT, profile: ScannerProfile | None = None,
             options: Sequence[str] = ()) -> Path:
@@ -270,7 +262,7 @@ def acquire(out_path: str | Path, *, device: str | None = None, ppi: int = 600, 
         record = {
             "format": SIDECAR_FORMAT,
             "tiff": out.name,
-            "sha256": _sha256(final_tiff),
+            "sha256": file_sha256(final_tiff),
             **info,
             "requested": {"ppi": ppi, "mode": mode, "depth": depth, "options": options},
             "device": device_record(device, profile, version),

@@ -20,6 +20,7 @@ import numpy as np
 
 from usdmat.color import linear_to_srgb
 from usdmat.errors import ExportError, InputError
+from usdmat.imageio.resize import resize_array
 from usdmat.material import Svbsdf
 
 __all__ = ["MAP_ROLES", "TEXTURE_DIR", "TexturesExporter", "encode_maps", "limit_resolution", "texture_files"]
@@ -94,21 +95,8 @@ def _writer_threads(count: int) -> int:
 
 
 def _resize(pixels: np.ndarray, size: tuple[int, int], filtername: str) -> np.ndarray:
-    """OpenImageIO resize of a (H, W[, C]) float32 array to size = (height, width)."""
-    import OpenImageIO as oiio
-
-    arr = np.ascontiguousarray(pixels, dtype=np.float32)
-    flat = arr.ndim == 2
-    if flat:
-        arr = arr[..., None]
-    src = oiio.ImageBuf(arr)
-    h, w = size
-    roi = oiio.ROI(0, w, 0, h, 0, 1, 0, arr.shape[2])
-    dst = oiio.ImageBufAlgo.resize(src, filtername=filtername, roi=roi)
-    if dst.has_error:
-        raise ExportError(f"texture resampling failed: {dst.geterror()}")
-    out = np.asarray(dst.get_pixels(oiio.FLOAT), dtype=np.float32).reshape(h, w, arr.shape[2])
-    return out[..., 0] if flat else out
+    """(H, W[, C]) float32 resized to size = (height, width); an OpenImageIO failure is an ExportError."""
+    return resize_array(pixels, size, filtername=filtername, error=ExportError)
 
 
 def limit_resolution(svbsdf: Svbsdf, max_texture: int | None) -> Svbsdf:

@@ -172,7 +172,7 @@ def delight(scan, *, model=None, models_dir=None, threads: int | None = None, pr
     DelitScan at the scan's resolution and PPI.
     """
     from usdmat.inference.registry import load_model
-    from usdmat.inference.resample import resample_image, resampled_shape, target_ppi, upsample_add
+    from usdmat.inference.resample import resample_image, to_working_ppi, upsample_add
     from usdmat.inference.tiling import infer
 
     if model is None:
@@ -189,14 +189,11 @@ def delight(scan, *, model=None, models_dir=None, threads: int | None = None, pr
         return None if progress is None else (lambda done, total: progress(stage, done, total))
 
     t0 = time.perf_counter()
-    work_ppi = target_ppi(scan.ppi, info.ppi_range)
-    linear = scan.image
-    if work_ppi is not None:
-        shape = resampled_shape(scan.shape, scan.ppi, work_ppi)
-        linear = resample_image(scan.image, shape)
-        details["resampled"] = {"from_ppi": scan.ppi, "to_ppi": work_ppi, "shape": list(shape)}
-    else:
+    linear, work_ppi, resampled = to_working_ppi(scan.image, scan.ppi, info.ppi_range)
+    if resampled is None:
         work_ppi = scan.ppi
+    else:
+        details["resampled"] = resampled
     x = encode_input(linear, info.input_mean, info.input_std)
     del linear
     timings["delight.encode"] = time.perf_counter() - t0

@@ -8,7 +8,6 @@ written twice. A model that does not match is refused with a `ModelError` saying
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import os
@@ -18,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from usdmat.errors import ModelError
+from usdmat.hashing import file_sha256
 
 __all__ = [
     "ENV_VAR",
@@ -270,21 +270,13 @@ def _check_graph(kind: str, session, path: Path) -> None:
             raise ModelError(f"{path}: output {name!r} must be float32 (N, {channels}, H, W), it is {o.type} {oshape}")
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def read_info(kind: str, path, session) -> ModelInfo:
     """Check a loaded session against the contract of `kind` and return its `ModelInfo` (`ModelError` if not)."""
     path = Path(path).resolve()
     custom = dict(session.get_modelmeta().custom_metadata_map)
     fields = _check_metadata(kind, custom, path)
     _check_graph(kind, session, path)
-    return ModelInfo(kind=kind, path=str(path), sha256=_sha256(path), **fields)
+    return ModelInfo(kind=kind, path=str(path), sha256=file_sha256(path), **fields)
 
 
 def load_model(kind: str, *, models_dir=None, path=None, threads: int | None = None, providers=None) -> Model:

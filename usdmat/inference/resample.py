@@ -15,8 +15,16 @@ from __future__ import annotations
 import numpy as np
 
 from usdmat.errors import InputError
+from usdmat.imageio.resize import resize_array
 
-__all__ = ["box_downsample", "resample_image", "resampled_shape", "target_ppi", "upsample_add"]
+__all__ = [
+    "box_downsample",
+    "resample_image",
+    "resampled_shape",
+    "target_ppi",
+    "to_working_ppi",
+    "upsample_add",
+]
 
 _BAND = 512  # rows per band: a 4724-wide float32 RGB band is ~29 MB
 
@@ -48,25 +56,22 @@ def resample_image(image: np.ndarray, shape, *, filter: str = "triangle") -> np.
     -------
     (h, w[, C]) float32
     """
-    import OpenImageIO as oiio
+    return resize_array(image, shape, filtername=filter)
 
-    arr = np.asarray(image, dtype=np.float32)
-    squeeze = arr.ndim == 2
-    if squeeze:
-        arr = arr[..., None]
-    if arr.ndim != 3:
-        raise InputError(f"resample_image expects (H, W) or (H, W, C), got {arr.shape}")
-    h, w = int(shape[0]), int(shape[1])
-    if (h, w) == arr.shape[:2]:
-        out = arr.copy()
-    else:
-        src = oiio.ImageBuf(np.ascontiguousarray(arr))
-        roi = oiio.ROI(0, w, 0, h, 0, 1, 0, arr.shape[2])
-        dst = oiio.ImageBufAlgo.resize(src, filtername=filter, roi=roi)
-        if dst.has_error:
-            raise InputError(f"resampling to {w}x{h} failed: {dst.geterror()}")
-        out = np.asarray(dst.get_pixels(oiio.FLOAT), dtype=np.float32).reshape(h, w, arr.shape[2])
-    return out[..., 0] if squeeze else out
+
+def to_working_ppi(image: np.ndarray, ppi: float, ppi_range) -> tuple[np.ndarray, float | None, dict | None]:
+    """`image` at `ppi` brought into a model's `ppi_range` (see :func:`target_ppi`) for inference.
+
+    Returns
+    -------
+    (the image, or its resampled copy; the working PPI or None when no resampling was needed; the record
+    ``{"from_ppi", "to_ppi", "shape"}`` that goes into the run's metadata, or None)
+    """
+    work_ppi = target_ppi(ppi, ppi_range)
+    if work_ppi is None:
+        return image, None, None
+    shape = resampled_shape(image.shape, ppi, work_ppi)
+    return resample_image(image, shape), work_ppi, {"from_ppi": ppi, "to_ppi": work_ppi, "shape": list(shape)}
 
 
 def box_downsample(image: np.ndarray, factor: int) -> np.ndarray:

@@ -79,7 +79,7 @@ def estimate_svbsdf(delit, *, model=None, models_dir=None, threads: int | None =
     """
     from usdmat.inference.delight import encode_input
     from usdmat.inference.registry import load_model
-    from usdmat.inference.resample import resample_image, resampled_shape, target_ppi
+    from usdmat.inference.resample import resample_image, to_working_ppi
     from usdmat.inference.tiling import infer
 
     if model is None:
@@ -92,12 +92,9 @@ def estimate_svbsdf(delit, *, model=None, models_dir=None, threads: int | None =
             "opacity_threshold": "opacity_logit > 0 (probability 0.5)"}
 
     t0 = time.perf_counter()
-    work_ppi = target_ppi(delit.ppi, info.ppi_range)
-    linear = delit.albedo
-    if work_ppi is not None:
-        shape = resampled_shape(delit.shape, delit.ppi, work_ppi)
-        linear = resample_image(delit.albedo, shape)
-        meta["svbsdf_resampled"] = {"from_ppi": delit.ppi, "to_ppi": work_ppi, "shape": list(shape)}
+    linear, work_ppi, resampled = to_working_ppi(delit.albedo, delit.ppi, info.ppi_range)
+    if resampled is not None:
+        meta["svbsdf_resampled"] = resampled
     timings["svbsdf.encode"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()

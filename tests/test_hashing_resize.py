@@ -1,0 +1,39 @@
+"""The shared helpers: chunked file hashing and OpenImageIO resizing."""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+import pytest
+
+from usdmat.errors import ExportError, InputError
+from usdmat.hashing import file_sha256
+from usdmat.imageio.resize import resize_array
+
+
+def test_file_sha256_matches_hashlib_across_blocks(tmp_path):
+    data = np.random.default_rng(0).integers(0, 256, (1 << 20) + 17, dtype=np.uint8).tobytes()  # > one block
+    path = tmp_path / "blob.bin"
+    path.write_bytes(data)
+    assert file_sha256(path) == hashlib.sha256(data).hexdigest()
+    with pytest.raises(OSError):
+        file_sha256(tmp_path / "missing.bin")
+
+
+def test_resize_array_keeps_a_constant_and_the_shape():
+    img = np.full((40, 30, 3), 0.25, np.float32)
+    out = resize_array(img, (20, 15), filtername="triangle")
+    assert out.shape == (20, 15, 3) and out.dtype == np.float32
+    np.testing.assert_allclose(out, 0.25, atol=1e-6)
+    grey = resize_array(img[..., 0], (10, 10), filtername="box")
+    assert grey.shape == (10, 10)
+    same = resize_array(img, (40, 30), filtername="triangle")
+    assert same is not img and np.array_equal(same, img)
+
+
+def test_resize_array_raises_the_callers_error_class():
+    with pytest.raises(ExportError):
+        resize_array(np.zeros((2, 2, 2, 2), np.float32), (1, 1), filtername="box", error=ExportError)
+    with pytest.raises(InputError):
+        resize_array(np.zeros((2, 2, 2, 2), np.float32), (1, 1), filtername="box")
