@@ -3,7 +3,7 @@
 It generates a set of seeded synthetic scans (16-bit TIFF, 600 PPI, 1-4 megapixels: smooth colour patches, a weave
 and grain, so PNG encoding and inference see real-looking content), converts them into a fresh library once per
 worker count on the embedded LocalCluster, and prints wall time and scans per minute. Wall time includes starting
-the cluster, as a user sees it. The target of issue 7 is 2 workers >= 1.7x one; this is a benchmark, it never fails
+the cluster, as a user sees it. The target is 2 workers >= 1.7x one; this is a benchmark, it never fails
 on a time.
 
 Models: the shipped ones (usdmat/models/) when both files are present, else the small contract-shaped models of

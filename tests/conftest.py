@@ -1,4 +1,5 @@
-"""Shared test helpers: one tolerance table and one assert_close (STYLE habit 6)."""
+"""Shared test helpers: one tolerance table and one assert_close, so every test states its tolerance the same
+way."""
 
 from __future__ import annotations
 

@@ -67,7 +67,7 @@ class FakeBackend(usb.backend.IBackend):
                                extra_descriptors=[])
 
     def get_interface_descriptor(self, dev, intf, alt, config):
-        # pyusb walks alternate settings until IndexError: without it, it loops forever (see ECOSYSTEM.md)
+        # pyusb walks alternate settings until IndexError: without it, it loops forever
         if config >= 1 or intf >= len(dev.interfaces) or alt >= 1:
             raise IndexError((intf, alt, config))
         return SimpleNamespace(bLength=9, bDescriptorType=4, bInterfaceNumber=intf, bAlternateSetting=0,

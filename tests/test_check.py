@@ -62,7 +62,8 @@ def _stage(path: Path, *, up_axis="Y"):
 
 
 def _preview_network(stage, material, *, normal_colorspace="raw", texture_ext="png", surface_id="UsdPreviewSurface"):
-    """ARCHITECTURE section 4's UsdPreviewSurface network: basecolor (sRGB) and normal (raw, scale/bias) maps."""
+    """The asset's UsdPreviewSurface network (docs/ARCHITECTURE.md, Asset layout): basecolor (sRGB) and normal
+    (raw, scale/bias) maps."""
     from pxr import Sdf, UsdShade
 
     looks = material.GetPath()
@@ -209,7 +210,7 @@ def test_missing_texture_in_package(tmp_path):
 
     usda = _asset(tmp_path, textures=("normal",))  # basecolor PNG never written
     usdz = tmp_path / "swatch.usdz"
-    # The failure mode ECOSYSTEM warns about: packaging returns False and leaves this partial package behind.
+    # usd-core's failure mode: packaging returns False and leaves this partial package behind.
     assert not UsdUtils.CreateNewARKitUsdzPackage(Sdf.AssetPath(str(usda)), str(usdz))
     rules = _rules(check(usdz))
     assert "arkit:TextureInPackage" in rules

@@ -221,7 +221,8 @@ def test_cli_failures_exit_non_zero_with_a_message(tmp_path, scan_file, capsys):
 
 
 def test_convert_never_imports_torch(models, tmp_path):
-    """The runtime path stays torch-free (ARCHITECTURE section 7); checked in a fresh interpreter."""
+    """The runtime path stays torch-free (docs/ARCHITECTURE.md, Runtime rules); checked in a fresh
+    interpreter."""
     import subprocess
     import sys
 

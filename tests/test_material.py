@@ -1,4 +1,5 @@
-"""usdmat.material against hand-computed values, integrals and the Svbsdf contract (ARCHITECTURE section 2).
+"""usdmat.material against hand-computed values, integrals and the Svbsdf contract (docs/ARCHITECTURE.md, Map
+conventions).
 
 Integrals use deterministic quadrature (Gauss-Legendre nodes, no random sampling) and the "integral" TOL row.
 """

@@ -1,4 +1,4 @@
-"""`import usdmat` stays light (STYLE habit 4)."""
+"""`import usdmat` stays light (docs/ARCHITECTURE.md, Runtime rules)."""
 
 from conftest import heavy_modules_loaded_by
 

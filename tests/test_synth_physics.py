@@ -1,4 +1,5 @@
-"""Physics of the flatbed simulator (issue 3 "Done means"), on hand-built materials with the sensor off.
+"""Physics of the flatbed simulator (calibration, falloff, shadows, transmission), on hand-built materials
+with the sensor off.
 
 Tolerances: TOL["float32"] where the renderer evaluates a closed form (calibration, fall-off, T on a black lid);
 stated inline where a test compares regions (shadows, glints) or integrates (the specular energy bound).

@@ -1,4 +1,4 @@
-"""Network-free bounds on the L_BSDF reduction a dataset allows (model card, issue 4 / 8 targets).
+"""Network-free bounds on the L_BSDF reduction a dataset allows (the model card's targets).
 
     python tools/lbsdf_bounds.py runs/eval/synth_val [--limit 24] [--bank runs/bank_train.npz]
 

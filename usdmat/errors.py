@@ -22,7 +22,8 @@ class InputError(UsdmatError, ValueError):
 
 
 class ModelError(UsdmatError):
-    """A model file is missing, corrupt or does not match the contract of ARCHITECTURE section 3."""
+    """A model file is missing, corrupt or does not match the ONNX contract (docs/ARCHITECTURE.md, ONNX
+    contracts)."""
 
     exit_code = 3
 

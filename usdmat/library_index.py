@@ -81,7 +81,7 @@ def write_thumbnail(asset_dir, name: str, *, size: int = THUMBNAIL_SIZE) -> Path
     scale = min(1.0, size / max(spec.width, spec.height))
     width, height = max(1, round(spec.width * scale)), max(1, round(spec.height * scale))
     if scale < 1.0:
-        # triangle: a proper low-pass at a tenth of the default filter's cost (ECOSYSTEM notes)
+        # triangle: a proper low-pass at about a tenth of the default filter's cost in OpenImageIO
         buf = resize_buf(buf, width, height, filtername="triangle", error=ExportError)
     target = asset_dir / THUMBNAIL_NAME
     with atomic_file(target) as tmp:

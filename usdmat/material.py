@@ -1,9 +1,10 @@
 """The material model of the paper's eq. (1): maps, their contract, and the BSDF that shades them.
 
-`Svbsdf` is the in-memory contract between estimation and export (ARCHITECTURE section 2). The BSDF is a Lambertian
-diffuse lobe plus a grey dielectric GGX lobe (F0 = 0.04, Schlick Fresnel, separable Smith G) weighted by the specular
-map S, a thin-sheet diffuse transmission T·A/π, and binary opacity O that removes both. Everything is vectorised:
-maps are (H, W[, 3]) and directions broadcast against them, so K light/view pairs are evaluated as (K, 1, 1, 3).
+`Svbsdf` is the in-memory contract between estimation and export (docs/ARCHITECTURE.md, Map conventions). The
+BSDF is a Lambertian diffuse lobe plus a grey dielectric GGX lobe (F0 = 0.04, Schlick Fresnel, separable Smith
+G) weighted by the specular map S, a thin-sheet diffuse transmission T·A/π, and binary opacity O that removes
+both. Everything is vectorised: maps are (H, W[, 3]) and directions broadcast against them, so K light/view
+pairs are evaluated as (K, 1, 1, 3).
 """
 
 from __future__ import annotations
@@ -54,7 +55,7 @@ def _check(name: str, arr: np.ndarray, shape: tuple, lo: float | None, hi: float
 
 @dataclass(frozen=True, eq=False)
 class Svbsdf:
-    """A spatially varying BSDF in the paper's parameterisation (ARCHITECTURE section 2).
+    """A spatially varying BSDF in the paper's parameterisation (docs/ARCHITECTURE.md, Map conventions).
 
     Parameters
     ----------

@@ -1,4 +1,5 @@
-"""Maps to asset: `export_asset` writes `OUT/<name>/` (ARCHITECTURE section 4) through pluggable exporters.
+"""Maps to asset: `export_asset` writes `OUT/<name>/` (docs/ARCHITECTURE.md, Asset layout) through pluggable
+exporters.
 
 Exporters are looked up by name in the entry-point group `usdmat.exporters` (built-ins: textures, usd, mtlx, usdz),
 so a studio can add its own without forking: a class with a `name` attribute and

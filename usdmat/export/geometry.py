@@ -1,6 +1,6 @@
 """Preview geometry for a scanned material: a plane at the scan's physical size, a UV sphere, a draped cloth, a roll.
 
-trimesh has no UV-mapped primitives (ECOSYSTEM notes), so every shape is built here as a UV grid with `process=False`
+trimesh's primitives carry no UV coordinates, so every shape is built here as a UV grid with `process=False`
 (vertices on UV seams must stay duplicated) and handed to trimesh for normals and sanity checks. Units are metres,
 +Y is up (the stage's upAxis), and every shape stands on the ground plane y = 0.
 

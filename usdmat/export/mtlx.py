@@ -1,8 +1,9 @@
 """The MaterialX network of an asset, built with the MaterialX library and validated against its standard nodes.
 
-One builder makes both forms ARCHITECTURE section 4 asks for: the standalone `<name>.mtlx`, and (translated prim by
-prim in `usdmat.export.usd`) the MaterialX network under `outputs:mtlx:surface` of the USD Material. Building both
-from one `mx.Document` keeps them from drifting apart.
+One builder makes both forms an asset carries (docs/ARCHITECTURE.md, Asset layout): the standalone
+`<name>.mtlx`, and (translated prim by prim in `usdmat.export.usd`) the MaterialX network under
+`outputs:mtlx:surface` of the USD Material. Building both from one `mx.Document` keeps them from drifting
+apart.
 
 Shading models (input names checked against the MaterialX 1.39.5 libraries):
 

@@ -2,9 +2,9 @@
 
 `UsdUtils.ComplianceChecker` (pxr/usd/usdUtils/complianceChecker.py, removed after usd-core 26.5) held the ARKit rule
 set; `pxr.UsdValidation` ported only its structural rules. This module ports the ARKit ones that matter for the consumer
-package usdmat writes (ARCHITECTURE section 4), plus a stdlib reading of the zip layout of every package: usd-core
-cannot even open some (a compressed root layer makes `Usd.Stage.Open` fail, so no validator runs on it), and reads
-others whose zip directory is forged.
+package usdmat writes (docs/ARCHITECTURE.md, Asset layout), plus a stdlib reading of the zip layout of every
+package: usd-core cannot even open some (a compressed root layer makes `Usd.Stage.Open` fail, so no validator runs
+on it), and reads others whose zip directory is forged.
 
 Each rule returns a list of :class:`~usdmat.export.validate.Finding`; nothing here prints or raises for a bad asset.
 """
@@ -30,7 +30,7 @@ __all__ = [
 
 # ComplianceChecker.ARKitLayerChecker._allowedLayerFormatIds.
 ARKIT_LAYER_EXTENSIONS = ("usd", "usda", "usdc", "usdz")
-# The usdz spec also allows exr, but the ARKit profile of ARCHITECTURE section 4 writes PNG/JPEG only, which is
+# The usdz spec also allows exr, but usdmat's ARKit profile writes PNG/JPEG only, which is
 # also all that TextureChecker allowed for consumer-level checks.
 ARKIT_TEXTURE_EXTENSIONS = ("png", "jpg", "jpeg")
 # Audio is allowed in a usdz (usdUtilsValidators:FileExtensionValidator); usdmat writes none, but rejecting it

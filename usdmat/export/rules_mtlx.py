@@ -1,7 +1,7 @@
 """MaterialX rules: rebuild the MaterialX network of each USD Material from its `ND_*` shader prims, and read
 standalone `.mtlx` documents, then validate both with the MaterialX library.
 
-usd-core has no usdMtlx plugin, so its registry knows no MaterialX node ids (ARCHITECTURE section 4): this is where
+usd-core has no usdMtlx plugin, so its registry knows no MaterialX node ids: this is where
 usdmat's MaterialX networks get checked. Each rule returns a list of :class:`~usdmat.export.validate.Finding`;
 :func:`usdmat.export.validate.check` runs them.
 """

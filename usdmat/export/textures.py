@@ -1,4 +1,5 @@
-"""Texture maps of an asset: the PNG set of ARCHITECTURE section 4, an optional half-float EXR, and resolution capping.
+"""Texture maps of an asset: the PNG set of docs/ARCHITECTURE.md (Asset layout), an optional half-float EXR,
+and resolution capping.
 
 Encodings (what a renderer must undo, and what the USD and MaterialX networks do undo):
 
@@ -122,7 +123,7 @@ def limit_resolution(svbsdf: Svbsdf, max_texture: int | None) -> Svbsdf:
         return svbsdf
     factor = max_texture / longest
     size = (max(1, round(h * factor)), max(1, round(w * factor)))
-    # "lanczos3" is sharp but rings on hard lace edges; "triangle" is smooth, fast (ECOSYSTEM) and cannot overshoot.
+    # "lanczos3" is sharp but rings on hard lace edges; "triangle" is smooth, fast and cannot overshoot.
     filt = "triangle"
     normal = _resize(svbsdf.normal, size, filt)
     normal[..., 2] = np.maximum(normal[..., 2], 0.0)

@@ -1,9 +1,10 @@
 """The USD stage of an asset: one Material carrying a UsdPreviewSurface and a MaterialX network, preview meshes in a
-variant set, and the capture provenance as the codeless `UsdmatCaptureAPI` schema (ARCHITECTURE section 4).
+variant set, and the capture provenance as the codeless `UsdmatCaptureAPI` schema (docs/ARCHITECTURE.md, Asset
+layout).
 
 Stage rules: upAxis Y, metersPerUnit 1, defaultPrim `/<Name>` (kind component), the Material under `/<Name>/Looks`,
 meshes under `/<Name>/Geom`, doubleSided, bound with MaterialBindingAPI. The MaterialX nodes are authored as plain
-UsdShade prims (`info:id` = their ND_ node definition) because usd-core has no usdMtlx plug-in (ECOSYSTEM notes).
+UsdShade prims (`info:id` = their ND_ node definition) because usd-core has no usdMtlx plug-in.
 
 UsdPreviewSurface has no transmission input, so the transmittance map only reaches renderers through the MaterialX
 network (OpenPBR subsurface in thin-walled mode). Viewers that read only UsdPreviewSurface (Quick Look, three.js)
@@ -90,7 +91,7 @@ def material_path(name: str) -> str:
 
 
 def _preview_network(stage, material, files: dict[str, str]) -> None:
-    """UsdPreviewSurface with its texture readers, as ARCHITECTURE section 4 lists them."""
+    """UsdPreviewSurface with its texture readers, as docs/ARCHITECTURE.md (Asset layout) lists them."""
     from pxr import Gf, Sdf, UsdShade
 
     path = material.GetPath()

@@ -6,9 +6,9 @@ Profiles:
 - "full": the same single mesh, keeping the MaterialX network beside UsdPreviewSurface for renderers that read it.
 
 UsdUtils.CreateNewARKitUsdzPackage flattens a source layer into the package's `.usdc` root, naming that root after
-the source file. It also leaves a partial package behind when it fails (ECOSYSTEM notes), so it writes to a temporary
-name that is renamed only on success. The source layer is written next to the textures so their `textures/...`
-paths survive unchanged inside the package, and it is removed afterwards.
+the source file. It also leaves a partial package behind when it fails (returning False), so it writes to a
+temporary name that is renamed only on success. The source layer is written next to the textures so their
+`textures/...` paths survive unchanged inside the package, and it is removed afterwards.
 """
 
 from __future__ import annotations

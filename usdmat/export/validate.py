@@ -1,9 +1,9 @@
 """Validate a usdmat asset: its USD stage or package, its MaterialX network and its report.json.
 
-Rules collect :class:`Finding` objects as data (STYLE habit 10, after usdchecker); only the CLI prints them.
+Rules collect :class:`Finding` objects as data (as usdchecker does); only the CLI prints them.
 USD rules come from `pxr.UsdValidation` (what usd-core 26.11 ships) plus the ARKit rules it dropped
 (:mod:`usdmat.export.rules_arkit`); MaterialX networks are checked with the MaterialX library
-(:mod:`usdmat.export.rules_mtlx`) because usd-core has no usdMtlx plugin (ARCHITECTURE section 4, ECOSYSTEM).
+(:mod:`usdmat.export.rules_mtlx`) because usd-core has no usdMtlx plugin.
 
     >>> from usdmat.export.validate import check
     >>> [f for f in check("out/denim/denim.usdz") if f.severity == "error"]   # doctest: +SKIP
@@ -43,7 +43,7 @@ REPORT_SCHEMA = SCHEMAS / "report.schema.json"
 # usd-core has no usdMtlx plugin, so Sdr knows no MaterialX node ids and ShaderSdrCompliance reports every ND_*
 # shader as MissingShaderIdInRegistry. That says nothing about the asset; only that one error, and only for
 # MaterialX ids (rules_mtlx.MTLX_ID_PREFIX), is filtered, and the network is validated with MaterialX instead
-# (rules_mtlx; ARCHITECTURE section 4).
+# (rules_mtlx).
 _MISSING_SHADER_ID = "MissingShaderIdInRegistry"
 # usdchecker.cpp drops RootPackageValidator unless --rootPackageOnly: UsdzPackageValidator checks the root package
 # and any nested one, so running both reports every layout error twice.

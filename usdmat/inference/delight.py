@@ -4,7 +4,7 @@ The network works in the encoding it was trained in: the linear scan is sRGB-enc
 saturates there), standardised with the model's input statistics, and the network predicts an RGB residual. The
 delit image is ``I_d = destd(std(I_l) + residual)`` with the diffuse-set statistics, decoded back to linear.
 
-Shading lives at every scale (ARCHITECTURE section 3): glints on threads, weave relief, and wrinkles or lid shadows
+Shading lives at every scale: glints on threads, weave relief, and wrinkles or lid shadows
 that span centimetres. A U-Net whose receptive field is a few millimetres cannot see a wrinkle, so a *coarse pass*
 runs the same network on the scan box-downsampled by a factor f and takes the low-frequency band of the residual
 from it:

@@ -1,9 +1,10 @@
 """Model registry: find `delight.onnx` / `svbsdf.onnx`, read their metadata and check them against the contract.
 
-The contract lives in docs/contracts.md (ARCHITECTURE section 3): the `usdmat.*` keys of `metadata_props`, one
-input `image` (N, 3, H, W) float32 with dynamic H and W, and named outputs with fixed channel counts. Everything the
-inference code needs (standardisation, PPI range, size multiple, receptive field) is read from the file, never
-written twice. A model that does not match is refused with a `ModelError` saying which rule it broke.
+The contract lives in docs/contracts.md (docs/ARCHITECTURE.md, ONNX contracts): the `usdmat.*` keys of
+`metadata_props`, one input `image` (N, 3, H, W) float32 with dynamic H and W, and named outputs with fixed
+channel counts. Everything the inference code needs (standardisation, PPI range, size multiple, receptive
+field) is read from the file, never written twice. A model that does not match is refused with a `ModelError`
+saying which rule it broke.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Resampling around inference: into the models' PPI range and back, and the coarse pass's down/up sampling.
 
 A model only knows the texel sizes it was trained on, so a scan outside `ppi_range` is resampled to the nearest
-end of the range for inference (OpenImageIO, triangle filter: 0.6 s for 22 MP, see ECOSYSTEM) and the network's
+end of the range for inference (OpenImageIO, triangle filter: about 0.6 s for 22 MP) and the network's
 outputs are resampled back to the scan's grid; maps are always written at the scan's resolution. Continuous outputs
 (normal_xy, roughness, ...) are resampled as they are; opacity is resampled as its *logit* and thresholded
 afterwards, which gives clean binary edges without the staircase of nearest-neighbour.

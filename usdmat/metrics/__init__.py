@@ -1,4 +1,4 @@
-"""Evaluation metrics of the paper's section 6 (ARCHITECTURE section 6).
+"""Evaluation metrics of the paper's section 6.
 
 - :mod:`usdmat.metrics.image`: PSNR, SSIM, ΔE (CIEDE2000), FLIP on sRGB images; LPIPS reported unavailable.
 - :mod:`usdmat.metrics.maps`: L1, mean angular error, Jaccard, Pearson ρ per map.

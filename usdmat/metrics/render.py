@@ -70,9 +70,9 @@ def generate_light_view_pairs(seed: int = PAIRS_SEED) -> tuple[np.ndarray, list[
     2. ``near_specular`` (15 pairs): light zenith 10-70 degrees in 15 equal strata, azimuth the golden-angle
        sequence; the view is the mirror direction jittered by up to 6 degrees in zenith and azimuth (uniform,
        same generator). These sample the GGX highlight, where roughness and specular errors show.
-    3. ``scanner`` (10 pairs): the flatbed geometry of ARCHITECTURE section 5, view near the normal (zenith
-       0-3 degrees, random azimuth), light zenith 10-65 degrees (CIS to CCD incidence) in 10 steps, alternating
-       sides of the strip (azimuth 0 / 180 degrees).
+    3. ``scanner`` (10 pairs): the flatbed geometry (docs/ARCHITECTURE.md, Training and synthetic data), view
+       near the normal (zenith 0-3 degrees, random azimuth), light zenith 10-65 degrees (CIS to CCD incidence)
+       in 10 steps, alternating sides of the strip (azimuth 0 / 180 degrees).
 
     Parameters
     ----------

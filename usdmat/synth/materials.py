@@ -1,8 +1,9 @@
 """Compose one synthetic material: a family (or two, mixed), real texture statistics, prints, fly-away fibres,
 wrinkles; then enforce the energy budget and derive normals from the height so every map agrees with the relief.
 
-The result is the ground truth of ARCHITECTURE section 2 plus a height field in metres: displacement toward the
-sensor, 0 where the sheet touches the glass, negative where it lies above it (gap above the glass = -height).
+The result is the ground truth of `usdmat.material.Svbsdf` (docs/ARCHITECTURE.md, Map conventions) plus a
+height field in metres: displacement toward the sensor, 0 where the sheet touches the glass, negative where it
+lies above it (gap above the glass = -height).
 """
 
 from __future__ import annotations

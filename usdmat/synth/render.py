@@ -129,7 +129,7 @@ def render_sample(
     families : None, a family name or names (see `usdmat.synth.FAMILIES`); None = all allowed
     ppi : float or None; None draws log-uniformly from ``config.sensor.ppi_range`` (300-1200)
     pool_split : {"train", "val", None}; which side of the real texture pool's split to use (None: procedural only)
-    clean : bool; True renders issue 8's "clean" set: I_l needs no delighting (a flat matte sheet under the
+    clean : bool; True renders the "clean" set: I_l needs no delighting (a flat matte sheet under the
         single lamp, or any material scanned with the dual lamp for I_l too)
     config : SynthConfig or None (the default recipe)
 

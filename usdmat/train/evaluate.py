@@ -8,7 +8,7 @@ Rows (the paper's Tables 1 and 2, section 6):
 
 - delighting: "no delighting" (I_l used as the albedo) and "delight" (M_D(I_l)), both against I_d; LPIPS is
   unavailable offline and reported as such. Also the number of scans that delighting made worse than no delighting
-  by more than 0.5 dB PSNR (issue 8's do-no-harm figure).
+  by more than 0.5 dB PSNR (the do-no-harm figure).
 - SVBSDF against the ground-truth maps: "diffuse input" (M_BSDF on the true I_d: the paper's upper bound),
   "no delighting" (M_BSDF on I_l, albedo = I_l), "opaque" (full pipeline with T = 0, O = 1),
   "opaque + no delighting" (the UMat-like baseline the issue's 40% target is measured against), and

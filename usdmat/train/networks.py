@@ -3,10 +3,10 @@
 Design choices that differ from a textbook U-Net, and why:
 
 - **No normalisation by default** (`norm="none"`). GroupNorm and BatchNorm compute statistics over the whole image,
-  so a tile's output would depend on what else is in the tile, and tiled inference (ARCHITECTURE section 3) would show
-  seams; BatchNorm is also poor at the small batches a CPU affords. Without normalisation the network is a pure local
-  operator: tiles agree exactly wherever the overlap exceeds half the receptive field. `norm="group"` is kept for
-  GPU experiments.
+  so a tile's output would depend on what else is in the tile, and tiled inference (docs/ARCHITECTURE.md, ONNX
+  contracts) would show seams; BatchNorm is also poor at the small batches a CPU affords. Without
+  normalisation the network is a pure local operator: tiles agree exactly wherever the overlap exceeds half
+  the receptive field. `norm="group"` is kept for GPU experiments.
 - **Local bottleneck attention.** The attention block at the bottleneck is channel + spatial attention (CBAM, Woo et
   al. 2018), but its channel gate is computed from a local k×k average instead of a global one, for the same
   tiling reason; the receptive field stays finite and is reported in the model metadata.
@@ -21,9 +21,10 @@ Design choices that differ from a textbook U-Net, and why:
   so the deep levels started silent. With the gain it stays 0.6-0.8 down to the bottleneck's attention.
 - **`channel_multiple`** rounds decoder and gate widths up to a multiple (16 on AVX-512). A 6-channel layer costs
   about what a 16-channel one does there, so thin decoders waste most of their time (bench/convert.py).
-- **Identity-at-init residuals** ("do no harm", issue 8). With `identity_init`, the last convolution of the residual
-  head starts at zero and a fixed per-channel affine term maps the input-set standardisation onto the output-set
-  one, so an untrained M_D returns its input unchanged *in image space*. Training then has to earn every change.
+- **Identity-at-init residuals** ("do no harm": a model must not make a clean scan worse). With
+  `identity_init`, the last convolution of the residual head starts at zero and a fixed per-channel affine
+  term maps the input-set standardisation onto the output-set one, so an untrained M_D returns its input
+  unchanged *in image space*. Training then has to earn every change.
 """
 
 from __future__ import annotations
@@ -184,7 +185,7 @@ class UNetDecoder(nn.Module):
 
 
 class ResidualUNet(nn.Module):
-    """M_D or M_R: standardised RGB in, standardised RGB residual out (ARCHITECTURE section 3).
+    """M_D or M_R: standardised RGB in, standardised RGB residual out (docs/ARCHITECTURE.md, ONNX contracts).
 
     Parameters
     ----------
