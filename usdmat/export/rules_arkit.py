@@ -6,7 +6,7 @@ package usdmat writes (docs/ARCHITECTURE.md, Asset layout), plus a stdlib readin
 package: usd-core cannot even open some (a compressed root layer makes `Usd.Stage.Open` fail, so no validator runs
 on it), and reads others whose zip directory is forged.
 
-Each rule returns a list of :class:`~usdmat.export.validate.Finding`; nothing here prints or raises for a bad asset.
+Each rule returns a list of :class:`~usdmat.export.findings.Finding`; nothing here prints or raises for a bad asset.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import struct
 import zipfile
 from pathlib import Path, PurePosixPath
 
-from usdmat.export.validate import Finding
+from usdmat.export.findings import Finding
 
 __all__ = [
     "ARKIT_LAYER_EXTENSIONS",

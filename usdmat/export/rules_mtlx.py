@@ -2,7 +2,7 @@
 standalone `.mtlx` documents, then validate both with the MaterialX library.
 
 usd-core has no usdMtlx plugin, so its registry knows no MaterialX node ids: this is where
-usdmat's MaterialX networks get checked. Each rule returns a list of :class:`~usdmat.export.validate.Finding`;
+usdmat's MaterialX networks get checked. Each rule returns a list of :class:`~usdmat.export.findings.Finding`;
 :func:`usdmat.export.validate.check` runs them.
 """
 
@@ -12,7 +12,7 @@ import functools
 from pathlib import Path
 
 from usdmat.errors import InputError
-from usdmat.export.validate import Finding
+from usdmat.export.findings import Finding
 
 __all__ = ["MTLX_ID_PREFIX", "is_mtlx_shader", "mtlx_file_rules", "usd_network_rules"]
 
