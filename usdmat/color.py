@@ -26,6 +26,9 @@ def srgb_to_linear(encoded: np.ndarray) -> np.ndarray:
     Returns
     -------
     (...,) float32, linear sRGB primaries
+
+    >>> print(srgb_to_linear(np.array([0.0, 0.5, 1.0])).round(4))
+    [0.    0.214 1.   ]
     """
     x = np.clip(np.asarray(encoded, dtype=np.float32), 0.0, None)
     low = x / np.float32(12.92)

@@ -46,7 +46,11 @@ def _choice(name: str, value, allowed) -> None:
 
 
 def default_name(source) -> str:
-    """An asset name from a scan's file name: at most 128 letters, digits and underscores, not starting with a digit."""
+    """An asset name from a scan's file name: at most 128 letters, digits and underscores, not starting with a digit.
+
+    >>> default_name("scans/2024 denim-blue.tif"), default_name("")
+    ('m_2024_denim_blue', 'material')
+    """
     stem = Path(str(source)).stem if source else "material"
     name = re.sub(r"[^A-Za-z0-9_]", "_", stem).strip("_") or "material"
     name = f"m_{name}" if name[0].isdigit() else name

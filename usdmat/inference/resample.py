@@ -30,7 +30,11 @@ _BAND = 512  # rows per band: a 4724-wide float32 RGB band is ~29 MB
 
 
 def target_ppi(ppi: float, ppi_range) -> float | None:
-    """The PPI to run a model at, or None when `ppi` is already inside `ppi_range` = (lo, hi)."""
+    """The PPI to run a model at, or None when `ppi` is already inside `ppi_range` = (lo, hi).
+
+    >>> target_ppi(2400, (300, 1200)), target_ppi(600, (300, 1200))
+    (1200.0, None)
+    """
     lo, hi = float(ppi_range[0]), float(ppi_range[1])
     if lo <= ppi <= hi:
         return None
@@ -38,7 +42,11 @@ def target_ppi(ppi: float, ppi_range) -> float | None:
 
 
 def resampled_shape(shape, ppi: float, new_ppi: float) -> tuple[int, int]:
-    """(H, W) of an image of `shape` at `ppi` resampled to `new_ppi` (at least 1x1)."""
+    """(H, W) of an image of `shape` at `ppi` resampled to `new_ppi` (at least 1x1).
+
+    >>> resampled_shape((4724, 3000), 2400, 1200)
+    (2362, 1500)
+    """
     scale = float(new_ppi) / float(ppi)
     return max(1, round(shape[0] * scale)), max(1, round(shape[1] * scale))
 

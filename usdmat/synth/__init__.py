@@ -4,8 +4,9 @@ numpy and scipy only (Pillow decodes the shipped texture pool and does in-memory
 `render_sample` per item; `usdmat.synth.dataset` writes and reads the same samples on disk.
 
     >>> from usdmat.synth import render_sample
-    >>> s = render_sample(0, 256)            # doctest: +SKIP
+    >>> s = render_sample(0, 32)
     >>> s.directional.shape, s.material.albedo.shape
+    ((32, 32, 3), (32, 32, 3))
 """
 
 from __future__ import annotations

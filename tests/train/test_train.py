@@ -36,7 +36,7 @@ from usdmat.train.networks import (
     receptive_field,
 )
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = ROOT / "configs"
 
 

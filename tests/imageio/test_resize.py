@@ -1,24 +1,12 @@
-"""The shared helpers: chunked file hashing and OpenImageIO resizing."""
+"""usdmat.imageio.resize: OpenImageIO resizing of arrays, with the caller's error class."""
 
 from __future__ import annotations
-
-import hashlib
 
 import numpy as np
 import pytest
 
 from usdmat.errors import ExportError, InputError
-from usdmat.hashing import file_sha256
 from usdmat.imageio.resize import resize_array
-
-
-def test_file_sha256_matches_hashlib_across_blocks(tmp_path):
-    data = np.random.default_rng(0).integers(0, 256, (1 << 20) + 17, dtype=np.uint8).tobytes()  # > one block
-    path = tmp_path / "blob.bin"
-    path.write_bytes(data)
-    assert file_sha256(path) == hashlib.sha256(data).hexdigest()
-    with pytest.raises(OSError):
-        file_sha256(tmp_path / "missing.bin")
 
 
 def test_resize_array_keeps_a_constant_and_the_shape():

@@ -17,7 +17,7 @@ from usdmat.color import linear_to_srgb
 from usdmat.errors import ConfigError, ExportError, InputError
 from usdmat.material import Svbsdf, normal_from_xy
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 NAME = "test_denim"
 
 

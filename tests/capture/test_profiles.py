@@ -12,7 +12,7 @@ import pytest
 from usdmat.capture import profiles as P
 from usdmat.errors import ConfigError, InputError
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DATA = ROOT / "usdmat" / "capture" / "scanner_profiles.json"
 SCHEMA = ROOT / "usdmat" / "schemas" / "scanner_profiles.schema.json"
 

@@ -15,7 +15,7 @@ from usdmat.errors import InputError
 from usdmat.synth import render_sample
 from usdmat.synth.dataset import FILES, SynthDataset, sample_seed, write_dataset
 
-SCHEMA = json.loads((Path(__file__).resolve().parents[1] / "usdmat" / "schemas" / "synth_dataset.schema.json").read_text())
+SCHEMA = json.loads((Path(__file__).resolve().parents[2] / "usdmat" / "schemas" / "synth_dataset.schema.json").read_text())
 
 
 @pytest.fixture(scope="module")

@@ -91,7 +91,7 @@ def test_lbsdf_bounds_tool(setup, capsys):
     import importlib.util
     from pathlib import Path
 
-    path = Path(__file__).resolve().parents[1] / "tools" / "lbsdf_bounds.py"
+    path = Path(__file__).resolve().parents[2] / "tools" / "lbsdf_bounds.py"
     spec = importlib.util.spec_from_file_location("lbsdf_bounds", path)
     tool = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(tool)

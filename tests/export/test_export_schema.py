@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 from conftest import assert_close
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SCHEMA_DIR = ROOT / "usdmat" / "schemas" / "usdmat_capture"
 
 

@@ -18,7 +18,7 @@ from usdmat.capture import discovery, sane
 from usdmat.cli import main
 from usdmat.errors import InputError, ScannerError
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 needs_scanimage = pytest.mark.skipif(shutil.which("scanimage") is None,
                                      reason="scanimage not installed (apt-get install sane-utils; .ci/run does)")
 # SANE's test device: a small colour test pattern keeps a frame under 0.1 s.
