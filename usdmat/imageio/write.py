@@ -7,6 +7,8 @@ and leaves nothing behind.
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 
 from usdmat.errors import ExportError, InputError
@@ -81,6 +83,15 @@ def _write_oiio(path, arr: np.ndarray, typedesc, *, ppi=None, attributes=None, e
     spec = _spec(oiio, arr.shape, typedesc, ppi, attributes)
     for key, value in (extra or {}).items():
         spec.attribute(key, value)
+    with _image_output(oiio, path, spec) as out:
+        if not out.write_image(np.ascontiguousarray(arr)):
+            raise ExportError(f"{path}: write failed: {out.geterror()}")
+
+
+@contextlib.contextmanager
+def _image_output(oiio, path, spec):
+    """An OpenImageIO ``ImageOutput`` opened with `spec` on an atomic temporary for `path`; closed on exit, and
+    renamed over `path` only when the block completes."""
     with atomic_file(path) as tmp:
         out = oiio.ImageOutput.create(str(tmp))
         if out is None:
@@ -88,8 +99,7 @@ def _write_oiio(path, arr: np.ndarray, typedesc, *, ppi=None, attributes=None, e
         try:
             if not out.open(str(tmp), spec):
                 raise ExportError(f"{path}: cannot open for writing: {out.geterror()}")
-            if not out.write_image(np.ascontiguousarray(arr)):
-                raise ExportError(f"{path}: write failed: {out.geterror()}")
+            yield out
         finally:
             out.close()
 
@@ -120,19 +130,11 @@ def _write_png_rows(path, shape: tuple, bits: int, ppi, rows) -> None:
     spec = _spec(oiio, shape, oiio.UINT8 if bits == 8 else oiio.UINT16, ppi, None)
     spec.attribute("png:compressionLevel", PNG_COMPRESSION_LEVEL)
     spec.attribute("png:filter", PNG_FILTER)
-    with atomic_file(path) as tmp:
-        out = oiio.ImageOutput.create(str(tmp))
-        if out is None:
-            raise ExportError(f"{path}: no OpenImageIO writer for this extension: {oiio.geterror()}")
-        try:
-            if not out.open(str(tmp), spec):
-                raise ExportError(f"{path}: cannot open for writing: {out.geterror()}")
-            for y0 in range(0, h, _BAND):
-                y1 = min(y0 + _BAND, h)
-                if not out.write_scanlines(y0, y1, 0, np.ascontiguousarray(rows(y0, y1))):
-                    raise ExportError(f"{path}: write failed: {out.geterror()}")
-        finally:
-            out.close()
+    with _image_output(oiio, path, spec) as out:
+        for y0 in range(0, h, _BAND):
+            y1 = min(y0 + _BAND, h)
+            if not out.write_scanlines(y0, y1, 0, np.ascontiguousarray(rows(y0, y1))):
+                raise ExportError(f"{path}: write failed: {out.geterror()}")
 
 
 def write_png_bands(path, shape, bands, *, bits: int = 8, ppi: float | None = None) -> None:
