@@ -209,6 +209,13 @@ def svbsdf_model(models_dir, **kwargs) -> Path:
     return save(build_model("svbsdf", **kwargs), Path(models_dir) / "svbsdf.onnx")
 
 
+def tiny_models(models_dir) -> Path:
+    """The smallest valid delight.onnx and svbsdf.onnx pair (depth 1, one conv, seeds 1 and 2) in `models_dir`."""
+    delight_model(models_dir, depth=1, convs=1, seed=1)
+    svbsdf_model(models_dir, depth=1, convs=1, seed=2)
+    return Path(models_dir)
+
+
 def broken_model(models_dir, kind: str, defect: str) -> Path:
     """Write `<kind>.onnx` with one defect into `models_dir`.
 

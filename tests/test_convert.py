@@ -6,19 +6,18 @@ import json
 
 import numpy as np
 import pytest
-from onnx_fixtures import broken_model, delight_model, svbsdf_model, trust_models
+from onnx_fixtures import broken_model, svbsdf_model, tiny_models, trust_models
 
+from usdmat.capture.illumination import decide_illumination
 from usdmat.capture.scan import Scan
 from usdmat.cli import main
 from usdmat.errors import InputError, ModelError
-from usdmat.pipeline import convert, decide_illumination, default_name
+from usdmat.pipeline import convert, default_name
 
 
 @pytest.fixture(scope="module")
 def models(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("models")
-    delight_model(folder, depth=1, convs=1, seed=1)
-    svbsdf_model(folder, depth=1, convs=1, seed=2)
+    folder = tiny_models(tmp_path_factory.mktemp("models"))
     trust_models(folder)  # these tests follow the network path; test_confidence covers the defaults
     return folder
 
@@ -51,15 +50,15 @@ def listing(folder):
 
 def test_illumination_decision_order():
     plain = Scan(image=np.zeros((2, 2, 3), np.float32), ppi=300)
-    assert decide_illumination(plain)["source"] == "default"
-    assert decide_illumination(plain)["illumination"] == "directional"
+    assert decide_illumination(plain).source == "default"
+    assert decide_illumination(plain).illumination == "directional"
     dual = Scan(image=plain.image, ppi=300, device={"maker": "Epson", "model": "V850", "illumination": "dual_lamp"})
-    assert decide_illumination(dual) == {"illumination": "diffuse", "source": "device profile",
-                                         "reason": "Epson V850 lights the glass with dual lamp"}
+    assert decide_illumination(dual).to_dict() == {"illumination": "diffuse", "source": "device profile",
+                                                   "reason": "Epson V850 lights the glass with dual lamp"}
     forced = decide_illumination(dual, "directional")
-    assert forced["illumination"] == "directional" and "overrides" in forced["reason"]
+    assert forced.illumination == "directional" and "overrides" in forced.reason
     recorded = Scan(image=plain.image, ppi=300, illumination="diffuse")
-    assert decide_illumination(recorded)["source"] == "scan"
+    assert decide_illumination(recorded).source == "scan"
     with pytest.raises(InputError):
         decide_illumination(plain, "sideways")
 
@@ -74,7 +73,7 @@ def test_default_name():
 
 
 def test_scan_file_to_valid_asset(models, scan_file, tmp_path):
-    from usdmat.export.validate import check
+    from usdmat.check import check
 
     events = []
     report = convert(scan_file, tmp_path / "out", models_dir=models, threads=1,

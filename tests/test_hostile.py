@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from onnx_fixtures import corrupt_file, delight_model, svbsdf_model
+from onnx_fixtures import corrupt_file, delight_model, tiny_models
 
 from usdmat import color, imageio
 from usdmat.errors import EXIT_CODES
@@ -65,10 +65,7 @@ _TEMPORARY = re.compile(r"^\..+\.\d+\.[a-z0-9_]{8}\.(tmp|old)(\..*)?$")
 
 @pytest.fixture(scope="module")
 def models(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("models")
-    delight_model(folder, depth=1, convs=1, seed=1)
-    svbsdf_model(folder, depth=1, convs=1, seed=2)
-    return folder
+    return tiny_models(tmp_path_factory.mktemp("models"))
 
 
 def _pixels(size=32, seed=0) -> np.ndarray:
@@ -308,7 +305,7 @@ CASES = [
     Case("convert-kill9-textures-written", lambda c: c.convert(c.scan()), -9, r"",
          kill=("usdmat.export.usd:UsdExporter.write", signal.SIGKILL)),
     Case("convert-kill9-in-validation", lambda c: c.convert(c.scan()), -9, r"",
-         kill=("usdmat.export.validate:check", signal.SIGKILL)),
+         kill=("usdmat.check:check", signal.SIGKILL)),
     Case("convert-kill9-between-renames", lambda c: (_existing_asset(c, "scan"), c.convert(c.scan()))[1], -9, r"",
          kill=("usdmat.imageio.atomic:shutil.rmtree", signal.SIGKILL), env={"HOSTILE_PAUSE_SUFFIX": ".old"}),
     Case("convert-sigterm-in-export", lambda c: c.convert(c.scan()), 143, r"usdmat convert: terminated",
@@ -370,7 +367,7 @@ CASES = [
     Case("batch-kill9-mid-task", lambda c: c.batch(c.scan()), -9, r"", kill=("batch", signal.SIGKILL),
          env={TASK_DELAY_ENV: "60"}),
     Case("batch-kill9-writing-the-index", lambda c: c.batch(c.scan()), -9, r"",
-         kill=("usdmat.library_index:write_index", signal.SIGKILL)),
+         kill=("usdmat.library.index:write_index", signal.SIGKILL)),
 ]
 
 

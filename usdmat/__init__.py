@@ -30,7 +30,7 @@ _LAZY = {
     "convert": "usdmat.pipeline",
     "export_asset": "usdmat.export",
     "AssetReport": "usdmat.export.report",
-    "check": "usdmat.export.validate",
+    "check": "usdmat.check",
     "batch": "usdmat.library",
     "find_scanners": "usdmat.capture.discovery",
     "acquire": "usdmat.capture.sane",

@@ -19,30 +19,15 @@ from pathlib import Path
 import numpy as np
 
 from usdmat.errors import InputError
+from usdmat.options import ConvertOptions
+from usdmat.timing import StageTimer
 
-__all__ = [
-    "GEOMETRIES",
-    "ILLUMINATION_CHOICES",
-    "PROFILES",
-    "SHADINGS",
-    "convert",
-    "decide_illumination",
-    "default_name",
-]
+__all__ = ["CONVERT_BYTES_PER_PIXEL", "convert", "default_name"]
 
-ILLUMINATION_CHOICES = ("auto", "directional", "diffuse")
-PROFILES = ("arkit", "full")
-SHADINGS = ("openpbr", "standard_surface")
-GEOMETRIES = ("plane", "sphere", "cloth", "roll")
 #: Planning figure for the memory a conversion needs per pixel of the larger of the scan and its image at the
 #: models' resolution: about eight float32 RGB copies (scan, delit scan, network inputs and outputs, maps, textures).
 #: The benchmark's 22 MP scan peaks near 2.2 GB, i.e. ~100 bytes per pixel including the libraries.
 CONVERT_BYTES_PER_PIXEL = 96
-
-
-def _choice(name: str, value, allowed) -> None:
-    if value not in allowed:
-        raise InputError(f"{name} must be one of {', '.join(allowed)}; got {value!r}")
 
 
 def default_name(source) -> str:
@@ -55,46 +40,6 @@ def default_name(source) -> str:
     name = re.sub(r"[^A-Za-z0-9_]", "_", stem).strip("_") or "material"
     name = f"m_{name}" if name[0].isdigit() else name
     return name[:128]  # the longest asset name (usdmat.export.check_asset_name)
-
-
-def decide_illumination(scan, requested: str = "auto") -> dict:
-    """Whether the scan needs delighting, and why.
-
-    Order: an explicit `requested` value (the `--illumination` flag) wins; with "auto", the illumination the scan
-    records (set at acquisition), then the scanner profile of `scan.device` ("single_led" -> directional,
-    "dual_lamp" -> diffuse); with no information the scan is treated as directional. That default is the safe one:
-    a residual delighting network changes an unshaded scan little, while skipping delighting on a shaded scan
-    bakes the shading into the albedo.
-
-    Returns
-    -------
-    {"illumination": "directional" | "diffuse", "source": "flag" | "scan" | "device profile" | "default",
-     "reason": str}
-    """
-    _choice("illumination", requested, ILLUMINATION_CHOICES)
-    device = scan.device or {}
-    device_value = None
-    if device.get("illumination") in ("single_led", "dual_lamp"):
-        device_value = "directional" if device["illumination"] == "single_led" else "diffuse"
-    if requested != "auto":
-        reason = f"--illumination {requested}"
-        if device_value and device_value != requested:
-            reason += f" (overrides the scanner profile, which says {device_value})"
-        return {"illumination": requested, "source": "flag", "reason": reason}
-    if scan.illumination in ("directional", "diffuse"):
-        return {"illumination": scan.illumination, "source": "scan", "reason": "recorded in the scan at capture"}
-    if device_value:
-        model = " ".join(str(device.get(k, "")) for k in ("maker", "model")).strip() or "the scanner"
-        return {"illumination": device_value, "source": "device profile",
-                "reason": f"{model} lights the glass with {device['illumination'].replace('_', ' ')}"}
-    return {"illumination": "directional", "source": "default",
-            "reason": "no illumination recorded and no scanner profile: assumed a single-lamp directional scan "
-                      "(pass --illumination diffuse for a dual-lamp scan)"}
-
-
-def _notify(progress, stage: str, done: int, total: int) -> None:
-    if progress is not None:
-        progress(stage, done, total)
 
 
 def _cleanup(asset_dir: Path, existed: bool, created_dirs: list[Path], started: float) -> None:
@@ -191,9 +136,7 @@ def _make_dirs(folder: Path) -> list[Path]:
     return created
 
 
-def convert(path_or_scan, out_dir, *, name=None, ppi=None, illumination="auto", profile="arkit",
-            shading="openpbr", geometry="plane", max_texture=None, exr=False, threads=None, models_dir=None,
-            progress=None, coarse=True, tile=None):
+def convert(path_or_scan, out_dir, *, name=None, options=None, models_dir=None, progress=None, **option_values):
     """Convert one flatbed scan into a USD asset folder `out_dir/<name>/`.
 
     Parameters
@@ -204,25 +147,19 @@ def convert(path_or_scan, out_dir, *, name=None, ppi=None, illumination="auto", 
         Parent folder of the asset folder (created if missing).
     name : str or None
         Asset name; default from the file name (see :func:`default_name`).
-    ppi : float or None
-        Scan resolution; overrides the file's metadata (required when the file records none). Either must lie in
-        `usdmat.imageio.PPI_RANGE`.
-    illumination : {"auto", "directional", "diffuse"}
-        See :func:`decide_illumination`; diffuse scans skip delighting.
-    profile, shading, geometry, max_texture, exr
-        Passed to `usdmat.export.export_asset`.
-    threads : int or None
-        onnxruntime intra-op threads (None: every CPU this process may use).
+    options : usdmat.options.ConvertOptions or None
+        Every conversion option (ppi, illumination, profile, shading, geometry, max_texture, exr, coarse, tile,
+        threads); None: the defaults.
     models_dir : str, Path or None
         Folder with delight.onnx and svbsdf.onnx (else $USDMAT_MODELS, else the shipped models).
     progress : callable(stage: str, done: int, total: int) or None
         Called when a stage starts (done 0) and ends (done == total), and after every inference tile.
         Stages: "read", "delight", "delight (coarse)", "svbsdf", "export".
-    coarse : bool
-        Run delighting's multi-scale coarse pass (`usdmat.inference.delight`).
-    tile : int or None
-        Inference tile edge in pixels (memory vs. overlap overhead); None: `usdmat.inference.tiling.DEFAULT_TILE`,
-        or one tile for an image that fits in `SINGLE_TILE_MAX_PIXELS` (`plan_for_model`).
+    **option_values
+        Fields of `ConvertOptions` given by name (``ppi=1200, geometry="cloth"``), applied over `options`. The ppi
+        overrides the file's metadata (required when the file records none); either must lie in
+        `usdmat.imageio.PPI_RANGE`. See `usdmat.capture.illumination.decide_illumination` for "auto"
+        illumination; diffuse scans skip delighting.
 
     Returns
     -------
@@ -233,11 +170,13 @@ def convert(path_or_scan, out_dir, *, name=None, ppi=None, illumination="auto", 
     Raises
     ------
     InputError, ModelError, ExportError
-        With a message that says what to change. Nothing is left in `out_dir` on any failure or interruption;
-        temporaries of a killed earlier run of the same asset are removed (`usdmat.imageio.atomic.sweep_stale`).
-        A scan too large for `usdmat.imageio.memory_budget` is refused before it is decoded.
+        With a message that says what to change (`ConfigError` for a keyword that is no option). Nothing is left
+        in `out_dir` on any failure or interruption; temporaries of a killed earlier run of the same asset are
+        removed (`usdmat.imageio.atomic.sweep_stale`). A scan too large for `usdmat.imageio.memory_budget` is
+        refused before it is decoded.
     """
     from usdmat import imageio
+    from usdmat.capture.illumination import decide_illumination
     from usdmat.capture.scan import Scan, read_scan
     from usdmat.export import check_asset_name
     from usdmat.inference.confidence import (
@@ -253,17 +192,9 @@ def convert(path_or_scan, out_dir, *, name=None, ppi=None, illumination="auto", 
     from usdmat.inference.svbsdf import estimate_svbsdf
 
     started = time.time()
-    t_total = time.perf_counter()
-    _choice("illumination", illumination, ILLUMINATION_CHOICES)
-    _choice("profile", profile, PROFILES)
-    _choice("shading", shading, SHADINGS)
-    _choice("geometry", geometry, GEOMETRIES)
-    if max_texture is not None and (int(max_texture) != max_texture or max_texture < 1):
-        raise InputError(f"max_texture must be a positive whole number of pixels, got {max_texture!r}")
-    if threads is not None and (int(threads) != threads or threads < 1):
-        raise InputError(f"threads must be a positive whole number, got {threads!r}")
-    if ppi is not None:
-        ppi = imageio.check_ppi(ppi, "--ppi")
+    timer = StageTimer(progress)
+    opts = ConvertOptions.build(options, **option_values)
+    ppi = None if opts.ppi is None else float(opts.ppi)
     if name is not None and not str(name).strip():
         raise InputError("name must not be empty")
     if isinstance(path_or_scan, Scan):
@@ -273,119 +204,103 @@ def convert(path_or_scan, out_dir, *, name=None, ppi=None, illumination="auto", 
     name = check_asset_name(str(name) if name is not None else default_name(source))
     out_dir = Path(out_dir).expanduser().resolve()
     _check_target(out_dir, name)
-    threads = int(threads) if threads is not None else default_threads()
-    timings: dict[str, float] = {}
-    stages: list[str] = []
+    threads = int(opts.threads) if opts.threads is not None else default_threads()
     models: dict = {}
     infos: dict = {}
 
     def load(kind):
-        model = load_model(kind, models_dir=models_dir, threads=threads)
+        with timer.stage("models", listed=False):
+            model = load_model(kind, models_dir=models_dir, threads=threads)
         models[kind] = model.info.to_json()
         infos[kind] = model.info
         return model
 
     # fail fast on a broken installation: check the models before reading a large scan
-    t0 = time.perf_counter()
-    delight_model = load("delight") if illumination == "directional" else None
+    delight_model = load("delight") if opts.illumination == "directional" else None
     svbsdf_model = load("svbsdf")
-    timings["models"] = time.perf_counter() - t0
 
-    t0 = time.perf_counter()
-    _notify(progress, "read", 0, 1)
-    if isinstance(path_or_scan, Scan):
-        scan = path_or_scan if ppi is None else replace(path_or_scan, ppi=float(ppi))
-        imageio.check_ppi(scan.ppi, "Scan.ppi")
-        _check_memory(scan.shape, scan.ppi, [delight_model, svbsdf_model])
-    else:
-        _check_scan_path(source)
-        header = imageio.read_header(source)
-        if ppi is not None or header.ppi:  # without either, read_scan says that --ppi is needed
-            work_ppi = ppi if ppi is not None else imageio.check_ppi(
-                header.ppi, f"{source}: the resolution the file records (pass --ppi to override it)")
-            _check_memory((header.height, header.width), work_ppi, [delight_model, svbsdf_model],
-                          os.path.getsize(source))
-        scan = read_scan(source, ppi=ppi)
-    stages.append("read")
-    timings["read"] = time.perf_counter() - t0
-    _notify(progress, "read", 1, 1)
-    decision = decide_illumination(scan, illumination)
+    with timer.stage("read", notify=True):
+        if isinstance(path_or_scan, Scan):
+            scan = path_or_scan if ppi is None else replace(path_or_scan, ppi=ppi)
+            imageio.check_ppi(scan.ppi, "Scan.ppi")
+            _check_memory(scan.shape, scan.ppi, [delight_model, svbsdf_model])
+        else:
+            _check_scan_path(source)
+            header = imageio.read_header(source)
+            if ppi is not None or header.ppi:  # without either, read_scan says that --ppi is needed
+                work_ppi = ppi if ppi is not None else imageio.check_ppi(
+                    header.ppi, f"{source}: the resolution the file records (pass --ppi to override it)")
+                _check_memory((header.height, header.width), work_ppi, [delight_model, svbsdf_model],
+                              os.path.getsize(source))
+            scan = read_scan(source, ppi=ppi)
+    decision = decide_illumination(scan, opts.illumination)
 
-    if decision["illumination"] == "directional" and delight_model is None:
-        t0 = time.perf_counter()
+    directional = decision.illumination == "directional"
+    if directional and delight_model is None:
         delight_model = load("delight")
-        timings["models"] += time.perf_counter() - t0
     # do no harm: each estimated map ships only as far as held-out data shows it beats its default
-    calibration = load_calibration(infos if decision["illumination"] == "directional"
-                                   else {"svbsdf": infos["svbsdf"]})
+    calibration = load_calibration(infos if directional else {"svbsdf": infos["svbsdf"]})
     albedo_weight = calibration.gate("albedo").weight
-    if decision["illumination"] == "directional" and albedo_weight > 0:
-        t0 = time.perf_counter()
-        delit = delight(scan, model=delight_model, tile=tile, coarse=coarse, progress=progress)
-        timings["delight"] = time.perf_counter() - t0
-        timings.update(delit.timings)
-        stages.append("delight")
+    if directional and albedo_weight > 0:
+        with timer.stage("delight"):
+            delit = delight(scan, model=delight_model, tile=opts.tile, coarse=opts.coarse, progress=progress)
+        timer.add(delit.timings)
         if albedo_weight < 1.0:
             delit = replace(delit, albedo=blend_albedo(np.clip(scan.image, 0.0, 1.0), delit.albedo, albedo_weight),
                             details={**delit.details, "calibrated_weight": albedo_weight})
-    elif decision["illumination"] == "directional":
+    elif directional:
         delit = DelitScan.from_scan(scan, reason="delighting skipped: " + calibration.gate("albedo").reason)
     else:
-        delit = DelitScan.from_scan(scan, reason=f"diffuse scan ({decision['reason']}): delighting skipped")
+        delit = DelitScan.from_scan(scan, reason=f"diffuse scan ({decision.reason}): delighting skipped")
     scan_record = {"source": source, "shape": list(scan.shape), "ppi": scan.ppi, "device": scan.device,
                    "metadata": dict(scan.metadata)}
     del scan  # a 22 MP scan is 270 MB; the caller's own Scan (if any) is untouched
 
-    t0 = time.perf_counter()
     svbsdf_meta = {"models": {k: v["version"] for k, v in models.items()}}
-    if calibration.svbsdf_needed:
-        svbsdf = estimate_svbsdf(delit, model=svbsdf_model, tile=tile, progress=progress, metadata=svbsdf_meta)
-        svbsdf = gate_svbsdf(svbsdf, calibration)
-        stages.append("svbsdf")
-    else:
-        # every map M_BSDF makes would ship as its default: running the network would change nothing
-        svbsdf = default_svbsdf(delit, calibration, {**svbsdf_meta, "skipped": "no M_BSDF map beats its default "
-                                                     "on the calibration's held-out sets"})
-    timings["svbsdf"] = time.perf_counter() - t0
-    timings.update(svbsdf.metadata.get("timings", {}))
-    map_sources = map_provenance(calibration, delighted=decision["illumination"] == "directional")
+    with timer.stage("svbsdf", listed=calibration.svbsdf_needed):
+        if calibration.svbsdf_needed:
+            svbsdf = estimate_svbsdf(delit, model=svbsdf_model, tile=opts.tile, progress=progress,
+                                     metadata=svbsdf_meta)
+            svbsdf = gate_svbsdf(svbsdf, calibration)
+        else:
+            # every map M_BSDF makes would ship as its default: running the network would change nothing
+            svbsdf = default_svbsdf(delit, calibration, {**svbsdf_meta, "skipped": "no M_BSDF map beats its "
+                                                         "default on the calibration's held-out sets"})
+    timer.add(svbsdf.metadata.get("timings", {}))
+    map_sources = map_provenance(calibration, delighted=directional)
     delit_details = dict(delit.details)
     del delit
 
     extra = {
-        "stages": stages + ["export"],
-        "timings": dict(timings),
+        "stages": timer.stages + ["export"],
+        "timings": dict(timer.timings),
         "models": models,
-        "illumination": decision,
+        "illumination": decision.to_dict(),
         "delight": delit_details,
         "svbsdf": {k: v for k, v in svbsdf.metadata.items() if k != "timings"},
         "maps": map_sources,
         "scan": scan_record,
-        "runtime": {"threads": threads, "providers": choose_providers(), "tile": tile, "coarse": bool(coarse)},
+        "runtime": {"threads": threads, "providers": choose_providers(), "tile": opts.tile,
+                    "coarse": bool(opts.coarse)},
     }
     # the keys UsdmatCaptureAPI records (usdmat.export.usd); the full scan record goes to report.json via `extra`
-    provenance = {"source": source, "device": scan_record["device"], "illumination": decision["illumination"],
+    provenance = {"source": source, "device": scan_record["device"], "illumination": decision.illumination,
                   "ppi": scan_record["ppi"],
                   "models": {k: {"version": v["version"], "sha256": v["sha256"]} for k, v in models.items()}}
 
     asset_dir = out_dir / name
     existed = asset_dir.exists()
     created: list[Path] = []
-    t0 = time.perf_counter()
-    _notify(progress, "export", 0, 1)
-    try:
-        from usdmat.export import export_asset
+    with timer.stage("export", notify=True):
+        try:
+            from usdmat.export import export_asset
 
-        created = _make_dirs(out_dir)
-        report = export_asset(svbsdf, out_dir, name, shading=shading, profile=profile, geometry=geometry,
-                              max_texture=max_texture, exr=exr, provenance=provenance, report_extra=extra)
-    except BaseException:
-        _cleanup(asset_dir, existed, created, started)
-        raise
-    timings["export"] = time.perf_counter() - t0
-    timings["total"] = time.perf_counter() - t_total
-    _notify(progress, "export", 1, 1)
-    return _final_report(report, timings)
+            created = _make_dirs(out_dir)
+            report = export_asset(svbsdf, out_dir, name, options=opts, provenance=provenance, report_extra=extra)
+        except BaseException:
+            _cleanup(asset_dir, existed, created, started)
+            raise
+    return _final_report(report, timer.finish())
 
 
 def _final_report(report, timings: dict):

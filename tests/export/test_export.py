@@ -109,10 +109,11 @@ def test_report_json_validates_against_schema(asset):
 
 
 def test_validator_finds_no_error(asset):
-    validate = pytest.importorskip("usdmat.export.validate")
+    from usdmat.check import check
+
     out, _ = asset
     for rel in (f"{NAME}.usda", f"{NAME}.usdz", f"{NAME}.mtlx"):
-        errors = [f for f in validate.check(out / NAME / rel) if f.severity == "error"]
+        errors = [f for f in check(out / NAME / rel) if f.severity == "error"]
         assert errors == [], rel
 
 

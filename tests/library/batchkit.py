@@ -18,6 +18,7 @@ import pytest
 
 from usdmat import library
 from usdmat.errors import InputError
+from usdmat.options import ConvertOptions
 
 REPO = Path(__file__).resolve().parents[2]
 SCHEMA = json.loads((REPO / "usdmat" / "schemas" / "library.schema.json").read_text(encoding="utf-8"))
@@ -80,10 +81,9 @@ def fake_convert(source, out_dir, *, name=None, threads=None, models_dir=None, *
     return report
 
 
-def task_spec(library_dir: Path, source: Path, name: str, key: str = "0" * 64) -> dict:
-    return {"name": name, "source": str(source), "content_hash": library.content_hash(source), "key": key,
-                "library_dir": str(library_dir), "options": {"profile": "arkit"}, "models_dir": None, "models": {},
-                "threads": 1, "host_threads": {}}
+def task_spec(library_dir: Path, source: Path, name: str, key: str = "0" * 64) -> library.TaskSpec:
+    return library.TaskSpec(name, str(source), library.content_hash(source), key, str(library_dir),
+                            options=ConvertOptions(profile="arkit"), threads=1)
 
 
 @pytest.fixture(scope="module")

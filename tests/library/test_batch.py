@@ -34,6 +34,7 @@ from batchkit import (
 
 from usdmat import library
 from usdmat.errors import ConfigError, InputError, ModelError
+from usdmat.library import run as library_run
 
 
 def test_batch_rejects_bad_arguments_missing_models_and_empty_inputs(tmp_path, models_dir):
@@ -62,7 +63,7 @@ def test_second_batch_on_a_library_is_refused_while_one_runs(tmp_path, models_di
         library.batch([tmp_path / "a.png"], lib, models_dir=models_dir, progress=False)
     # a lock left by a process that is gone is taken over (checked here without running the batch)
     (lib / ".usdmat-batch.lock").write_text(f"{socket.gethostname()}:999999999")
-    with library._LibraryLock(lib):
+    with library_run._LibraryLock(lib):
         assert (lib / ".usdmat-batch.lock").read_text().endswith(f":{os.getpid()}")
     assert not (lib / ".usdmat-batch.lock").exists()
 

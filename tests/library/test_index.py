@@ -12,7 +12,8 @@ from batchkit import (
     validate_index,
 )
 
-from usdmat import library, library_index
+from usdmat import library
+from usdmat.library import index as library_index
 
 
 def test_index_lists_every_asset_and_the_usd_layer_composes(tmp_path):

@@ -8,7 +8,8 @@ from batchkit import (
     task_spec,
 )
 
-from usdmat import library, library_jobs
+from usdmat import library
+from usdmat.options import ConvertOptions
 
 
 def test_expand_inputs_folders_globs_files_and_misses(tmp_path):
@@ -41,34 +42,41 @@ def test_asset_names_are_identifiers_unique_and_order_independent():
 
 def test_job_key_changes_with_content_options_and_models_only():
     models = {"delight": "sha256:aa", "svbsdf": "sha256:bb"}
-    key = library.job_key("c" * 64, {"ppi": 300, "profile": "arkit"}, models)
+    key = library.job_key("c" * 64, ConvertOptions(ppi=300, profile="arkit"), models)
     assert len(key) == 64
-    assert library.job_key("c" * 64, {"profile": "arkit", "ppi": 300, "threads": 8}, models) == key
-    assert library.job_key("d" * 64, {"ppi": 300, "profile": "arkit"}, models) != key
-    assert library.job_key("c" * 64, {"ppi": 600, "profile": "arkit"}, models) != key
-    assert library.job_key("c" * 64, {"ppi": 300, "profile": "arkit"}, {**models, "svbsdf": "sha256:cc"}) != key
+    assert library.job_key("c" * 64, ConvertOptions(profile="arkit", ppi=300, threads=8), models) == key
+    assert library.job_key("d" * 64, ConvertOptions(ppi=300, profile="arkit"), models) != key
+    assert library.job_key("c" * 64, ConvertOptions(ppi=600, profile="arkit"), models) != key
+    assert library.job_key("c" * 64, ConvertOptions(ppi=300, profile="arkit"), {**models, "svbsdf": "sha256:cc"}) != key
 
 
 def test_tile_size_is_not_part_of_the_job_key():
     # tiled inference equals untiled inference (usdmat.inference.tiling), so a new tile size reconverts nothing
     models = {"delight": "sha256:aa", "svbsdf": "sha256:bb"}
-    key = library.job_key("c" * 64, {"ppi": 300, "profile": "arkit"}, models)
-    assert library.job_key("c" * 64, {"ppi": 300, "profile": "arkit", "tile": 512}, models) == key
-    assert library_jobs.full_options({"tile": 512}) == library_jobs.full_options({})
-    assert "tile" not in library_jobs.full_options({}) and "coarse" in library_jobs.full_options({})
+    key = library.job_key("c" * 64, ConvertOptions(ppi=300, profile="arkit"), models)
+    assert library.job_key("c" * 64, ConvertOptions(ppi=300, profile="arkit", tile=512), models) == key
+    assert ConvertOptions(tile=512).key_fields() == ConvertOptions().key_fields()
+    assert "tile" not in ConvertOptions().key_fields() and "coarse" in ConvertOptions().key_fields()
+
+
+def test_the_job_key_holds_the_options_it_held_before_convert_options():
+    # libraries converted before ConvertOptions existed keep their keys: the same fields, the same defaults
+    assert ConvertOptions().key_fields() == {"ppi": None, "illumination": "auto", "profile": "arkit",
+                                             "shading": "openpbr", "geometry": "plane", "max_texture": None,
+                                             "exr": False, "coarse": True}
 
 def test_plan_skips_only_assets_stamped_with_the_same_key(tmp_path):
     lib = tmp_path / "lib"
     src = make_scan(tmp_path / "scans" / "a.png", 0)
     models = {"delight": "sha256:aa", "svbsdf": "sha256:bb"}
-    options = {"profile": "arkit", "max_texture": None}
+    options = ConvertOptions(profile="arkit")
     jobs, finished, _ = library.plan_jobs([tmp_path / "scans"], lib, options, models)
     assert [j.name for j in jobs] == ["a"] and finished == {}
     library.run_job(task_spec(lib, src, "a", key=jobs[0].key), convert_fn=fake_convert)
     _, finished, _ = library.plan_jobs([tmp_path / "scans"], lib, options, models)
     assert finished["a"].status == "skipped" and finished["a"].files["usda"] == "a/a.usda"
     # another option value, other models or a missing file: the asset is converted again
-    assert library.plan_jobs([src], lib, {**options, "max_texture": 32}, models)[1] == {}
+    assert library.plan_jobs([src], lib, ConvertOptions(profile="arkit", max_texture=32), models)[1] == {}
     assert library.plan_jobs([src], lib, options, {**models, "svbsdf": "sha256:cc"})[1] == {}
     (lib / "a" / "thumbnail.png").unlink()
     assert library.plan_jobs([src], lib, options, models)[1] == {}

@@ -1,11 +1,31 @@
-"""argparse value types shared by the sub-commands (stdlib only, like every command module's top level)."""
+"""argparse value types and the conversion-option flags shared by the sub-commands.
+
+Imports only the standard library and `usdmat.options` (itself stdlib only), like every command module's top level.
+"""
 
 from __future__ import annotations
 
 import argparse
 import math
 
-__all__ = ["non_negative_int", "positive_float", "positive_int"]
+from usdmat.options import GEOMETRIES, ILLUMINATIONS, PROFILES, SHADINGS, ConvertOptions
+
+__all__ = ["add_option_arguments", "non_negative_int", "options_from_args", "positive_float", "positive_int"]
+
+_CHOICES = {"illumination": ILLUMINATIONS, "profile": PROFILES, "shading": SHADINGS, "geometry": GEOMETRIES}
+_HELP = {
+    "ppi": "scan resolution, when the file records none or a wrong one",
+    "illumination": "auto (default): from the scan or its scanner profile, else directional; diffuse scans "
+                    "(dual-lamp) skip delighting",
+    "profile": "arkit (default): the .usdz has UsdPreviewSurface only (Quick Look ready); full: it keeps the "
+               "MaterialX network too",
+    "shading": "MaterialX shading model (default openpbr)",
+    "geometry": "preview shape carried by the .usdz and selected in the .usda (default plane; the .usda has all)",
+    "max_texture": "largest texture edge in pixels (larger maps are downsampled, physical size kept)",
+    "exr": "also write the maps as one half-float OpenEXR",
+    "coarse": "skip delighting's multi-scale coarse pass (large-scale shading stays in the albedo)",
+    "threads": "inference threads (default: every CPU this process may use)",
+}
 
 
 def _whole(text: str) -> int:
@@ -40,3 +60,28 @@ def positive_float(text: str) -> float:
     if not value > 0 or not math.isfinite(value):
         raise argparse.ArgumentTypeError(f"expected a positive number, got {text}")
     return value
+
+
+def add_option_arguments(parser, names) -> None:
+    """Add the flags of the `ConvertOptions` fields `names` to `parser` (or an argument group), with the choices
+    and defaults of `usdmat.options`; `options_from_args` reads them back. `coarse` is the flag ``--no-coarse``."""
+    defaults = ConvertOptions()
+    for name in names:
+        if name in _CHOICES:
+            parser.add_argument(f"--{name}", choices=_CHOICES[name], default=getattr(defaults, name), help=_HELP[name])
+        elif name == "ppi":
+            parser.add_argument("--ppi", type=positive_float, help=_HELP[name])
+        elif name in ("max_texture", "threads"):
+            parser.add_argument(f"--{name.replace('_', '-')}", type=positive_int, metavar="N", help=_HELP[name])
+        elif name == "exr":
+            parser.add_argument("--exr", action="store_true", help=_HELP[name])
+        elif name == "coarse":
+            parser.add_argument("--no-coarse", action="store_true", help=_HELP[name])
+        else:
+            raise ValueError(f"no command-line flag for option {name!r}")
+
+
+def options_from_args(args: argparse.Namespace, names) -> ConvertOptions:
+    """The `ConvertOptions` of parsed flags that `add_option_arguments(parser, names)` added."""
+    values = {n: (not args.no_coarse) if n == "coarse" else getattr(args, n) for n in names}
+    return ConvertOptions(**values)

@@ -6,14 +6,15 @@ import argparse
 import json
 import sys
 
-from usdmat.commands.argtypes import non_negative_int, positive_float, positive_int
+from usdmat.commands.argtypes import add_option_arguments, non_negative_int, options_from_args, positive_int
 
-__all__ = ["EXAMPLE", "HELP", "add_arguments", "convert_options", "run"]
+__all__ = ["EXAMPLE", "HELP", "OPTIONS", "add_arguments", "run"]
 
 HELP = "convert many scans into an asset library (resumable; on this machine or a Dask cluster)"
 EXAMPLE = """usdmat batch scans/ more/*.tif -o library/ --workers 2
 usdmat batch 'scans/**/*.tif' -o /shared/library --scheduler tcp://10.0.0.5:8786
 usdmat batch scans/ -o library/ --json > batch.json   # rerun: finished scans are skipped"""
+OPTIONS = ("ppi", "illumination", "profile", "shading", "geometry", "max_texture", "exr", "coarse")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -34,33 +35,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                          help="scans converted at once per worker process (default 1); onnxruntime threads are "
                               "then cores // (workers x N)")
     conv = parser.add_argument_group("convert options (as `usdmat convert`; part of every job key)")
-    conv.add_argument("--ppi", type=positive_float, help="scan resolution, for scans whose files record none")
-    conv.add_argument("--illumination", choices=("auto", "directional", "diffuse"),
-                      help="how the scans were lit (default auto); diffuse scans skip delighting")
-    conv.add_argument("--profile", choices=("arkit", "full"), help="USDZ profile (default arkit)")
-    conv.add_argument("--shading", choices=("openpbr", "standard_surface"),
-                      help="MaterialX shading model (default openpbr)")
-    conv.add_argument("--geometry", choices=("plane", "sphere", "cloth", "roll"),
-                      help="preview shape carried by each .usdz (default plane)")
-    conv.add_argument("--max-texture", type=positive_int, metavar="N", help="largest texture edge in pixels")
-    conv.add_argument("--exr", action="store_true", default=None, help="also write the maps as one half-float EXR")
-    conv.add_argument("--no-coarse", action="store_true", default=None,
-                      help="skip delighting's multi-scale coarse pass")
+    add_option_arguments(conv, OPTIONS)
     conv.add_argument("--models", metavar="DIR", help="folder with delight.onnx and svbsdf.onnx "
                       "(default: $USDMAT_MODELS, else the shipped models)")
     out = parser.add_argument_group("output")
     out.add_argument("--json", action="store_true", help="print the batch summary as JSON on stdout")
     out.add_argument("--quiet", action="store_true", help="no progress bar and no summary table")
-
-
-def convert_options(args: argparse.Namespace) -> dict:
-    """The convert() keywords the user gave; the rest keep convert's defaults (and so the same job keys)."""
-    given = {
-        "ppi": args.ppi, "illumination": args.illumination, "profile": args.profile, "shading": args.shading,
-        "geometry": args.geometry, "max_texture": args.max_texture, "exr": args.exr, "models_dir": args.models,
-        "coarse": False if args.no_coarse else None,
-    }
-    return {k: v for k, v in given.items() if v is not None}
 
 
 def _print_table(summary) -> None:
@@ -91,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
 
     summary = batch(args.inputs, args.out, workers=args.workers, scheduler=args.scheduler, retries=args.retries,
                     threads_per_worker=args.threads_per_worker, progress=not (args.quiet or args.json),
-                    **convert_options(args))
+                    options=options_from_args(args, OPTIONS), models_dir=args.models)
     if args.json:
         json.dump(summary.to_json(), sys.stdout, indent=2)
         sys.stdout.write("\n")

@@ -1,6 +1,6 @@
 """`usdmat check`: validate an asset and print what the rules found.
 
-A thin shell over :func:`usdmat.export.validate.check`: the rules return findings as data and this command only
+A thin shell over :func:`usdmat.check.check`: the rules return findings as data and this command only
 formats them and picks the exit code (0 clean, 1 errors, or warnings with --strict; 2 unreadable input).
 """
 
@@ -17,13 +17,12 @@ usdmat check out/denim/denim.usdz
 usdmat check out/denim/denim.usda --profile full --json
 """
 
-_PROFILES = ("auto", "arkit", "full")  # usdmat.export.validate.PROFILES, kept here so --help imports no pxr
-
-
 def add_arguments(parser) -> None:
     """Add the arguments of `usdmat check` to an argparse parser."""
+    from usdmat.check import PROFILES  # light: the rules load pxr and MaterialX only when they run
+
     parser.add_argument("file", metavar="FILE", help="a .usd/.usda/.usdc/.usdz layer or package, or a .mtlx")
-    parser.add_argument("--profile", choices=_PROFILES, default="auto",
+    parser.add_argument("--profile", choices=PROFILES, default="auto",
                         help="rule set: auto (default: arkit for .usdz, full otherwise), arkit (adds the ARKit "
                              "consumer rules), full (UsdValidation, MaterialX and report.json)")
     parser.add_argument("--json", action="store_true", help="print the findings as JSON")
@@ -60,7 +59,7 @@ def _rich(findings, summary: str, out) -> None:
 
 def run(args) -> int:
     """Check `args.file`; return 0 when it passes, 1 when it does not."""
-    from usdmat.export.validate import check, count, failed
+    from usdmat.check import check, count, failed
 
     findings = check(args.file, profile=args.profile, mtlx=args.mtlx)
     counts = count(findings)

@@ -11,37 +11,23 @@ import argparse
 import json
 import sys
 
-from usdmat.commands.argtypes import positive_float, positive_int
+from usdmat.commands.argtypes import add_option_arguments, options_from_args
 
 HELP = "convert one flatbed scan into a USD asset (delight, estimate the SVBSDF, export)"
 EXAMPLE = """\
 usdmat convert examples/scans/denim_directional.png -o out/
 usdmat convert scan.tif -o out/ --name denim --ppi 1200 --illumination directional --geometry cloth
 usdmat convert scan.tif -o out/ --json --quiet > report.json"""
+OPTIONS = ("ppi", "illumination", "profile", "shading", "geometry", "max_texture", "exr", "threads", "coarse")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scan", metavar="SCAN", help="scan file: TIFF, PNG, JPEG or EXR")
     parser.add_argument("-o", "--out", required=True, metavar="OUT", help="output folder; the asset goes to OUT/NAME/")
     parser.add_argument("--name", help="asset name (default: from the scan's file name)")
-    parser.add_argument("--ppi", type=positive_float, help="scan resolution, when the file records none or a wrong one")
-    parser.add_argument("--illumination", choices=("auto", "directional", "diffuse"), default="auto",
-                        help="auto (default): from the scan or its scanner profile, else directional; "
-                             "diffuse scans (dual-lamp) skip delighting")
-    parser.add_argument("--profile", choices=("arkit", "full"), default="arkit",
-                        help="arkit (default): the .usdz is Quick Look ready; full: no ARKit restrictions")
-    parser.add_argument("--shading", choices=("openpbr", "standard_surface"), default="openpbr",
-                        help="MaterialX shading model (default openpbr)")
-    parser.add_argument("--geometry", choices=("plane", "sphere", "cloth", "roll"), default="plane",
-                        help="preview shape carried by the .usdz (default plane; the .usda has all of them)")
-    parser.add_argument("--max-texture", type=positive_int, metavar="N", help="largest texture edge in pixels")
-    parser.add_argument("--exr", action="store_true", help="also write the maps as one half-float OpenEXR")
-    parser.add_argument("--threads", type=positive_int, metavar="N",
-                        help="inference threads (default: every CPU this process may use)")
+    add_option_arguments(parser, OPTIONS)
     parser.add_argument("--models", metavar="DIR", help="folder with delight.onnx and svbsdf.onnx "
                         "(default: $USDMAT_MODELS, else the models shipped with usdmat)")
-    parser.add_argument("--no-coarse", action="store_true",
-                        help="skip delighting's multi-scale coarse pass (large-scale shading stays in the albedo)")
     parser.add_argument("--json", action="store_true", help="print report.json's content on stdout")
     parser.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
 
@@ -120,9 +106,7 @@ def run(args: argparse.Namespace) -> int:
     from usdmat.pipeline import convert
 
     err_console = Console(stderr=True)
-    options = {"name": args.name, "ppi": args.ppi, "illumination": args.illumination, "profile": args.profile,
-                   "shading": args.shading, "geometry": args.geometry, "max_texture": args.max_texture, "exr": args.exr,
-                   "threads": args.threads, "models_dir": args.models, "coarse": not args.no_coarse}
+    options = {"name": args.name, "options": options_from_args(args, OPTIONS), "models_dir": args.models}
     if args.quiet:
         report = convert(args.scan, args.out, **options)
     else:

@@ -1,6 +1,6 @@
 """`usdmat export`: a folder of maps (from usdmat, a texture library or a hand edit) to a finished asset folder.
 
-A thin shell over `usdmat.export.maps_dir.read_maps_dir` and `usdmat.export_asset`. The exit code is 0 for a valid
+A thin shell over `usdmat.maps_dir.read_maps_dir` and `usdmat.export_asset`. The exit code is 0 for a valid
 asset, 1 when validation found errors, and the code of the `UsdmatError` otherwise (see `usdmat --help`).
 `--json` prints report.json's content on stdout; the one-line summary goes to stderr so stdout stays clean.
 """
@@ -11,13 +11,14 @@ import argparse
 import json
 import sys
 
-from usdmat.commands.argtypes import positive_float, positive_int
+from usdmat.commands.argtypes import add_option_arguments, options_from_args, positive_float
 
 HELP = "export a folder of material maps (<name>_basecolor.png, _normal, ...) as a USD asset"
 EXAMPLE = """\
 usdmat export examples/maps -o out/
 usdmat export maps/ -o out/ --name denim --ppi 600 --geometry cloth --shading standard_surface
 usdmat export maps/ -o out/ --max-texture 2048 --16bit --exr --json > report.json"""
+OPTIONS = ("profile", "shading", "geometry", "max_texture", "exr")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -28,16 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--name", help="asset name (default: the maps' common file prefix, else the folder name)")
     parser.add_argument("--ppi", type=positive_float,
                         help="resolution of the maps, when the files record none or a wrong one")
-    parser.add_argument("--profile", choices=("arkit", "full"), default="arkit",
-                        help="arkit (default): the .usdz has UsdPreviewSurface only (Quick Look); "
-                             "full: it keeps the MaterialX network too")
-    parser.add_argument("--shading", choices=("openpbr", "standard_surface"), default="openpbr",
-                        help="MaterialX shading model (default openpbr)")
-    parser.add_argument("--geometry", choices=("plane", "sphere", "cloth", "roll"), default="plane",
-                        help="preview shape of the .usdz and the selected variant of the .usda (default plane)")
-    parser.add_argument("--max-texture", type=positive_int, metavar="N",
-                        help="largest texture edge in pixels (larger maps are downsampled, physical size kept)")
-    parser.add_argument("--exr", action="store_true", help="also write every map into one half-float OpenEXR")
+    add_option_arguments(parser, OPTIONS)
     parser.add_argument("--16bit", dest="bits16", action="store_true",
                         help="16-bit normal, roughness, specular and transmittance PNGs (base colour stays 8-bit)")
     parser.add_argument("--json", action="store_true", help="print report.json's content on stdout")
@@ -54,7 +46,7 @@ def _default_name(svbsdf, folder: str) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from usdmat.export import export_asset
-    from usdmat.export.maps_dir import read_maps_dir
+    from usdmat.maps_dir import read_maps_dir
 
     svbsdf = read_maps_dir(args.maps, ppi=args.ppi)
     name = args.name or _default_name(svbsdf, args.maps)
@@ -62,11 +54,7 @@ def run(args: argparse.Namespace) -> int:
         svbsdf,
         args.out,
         name,
-        shading=args.shading,
-        profile=args.profile,
-        geometry=args.geometry,
-        max_texture=args.max_texture,
-        exr=args.exr,
+        options=options_from_args(args, OPTIONS),
         bits=16 if args.bits16 else 8,
         provenance={"source": str(args.maps)},
         report_extra={"command": "export"},

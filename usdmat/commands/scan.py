@@ -13,7 +13,7 @@ import sys
 import time
 from pathlib import Path
 
-from usdmat.commands.argtypes import positive_float, positive_int
+from usdmat.commands.argtypes import add_option_arguments, options_from_args, positive_float, positive_int
 
 __all__ = ["EXAMPLE", "HELP", "add_arguments", "run"]
 
@@ -23,6 +23,7 @@ usdmat scanners                                   # which scanner is plugged in
 usdmat scan -o scans/ --name denim --ppi 600      # scans/denim.tiff + scans/denim.json
 usdmat scan -o out/ --device epson2:libusb:001:004 --ppi 1200 --convert --name denim
 usdmat scan -o out/ --device test --ppi 100 --sane-option='--test-picture=Color pattern' --convert"""
+OPTIONS = ("illumination", "profile", "shading", "geometry", "max_texture", "exr", "threads")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -41,14 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--name", help="scan and asset name (default scan_YYYYmmdd_HHMMSS)")
     parser.add_argument("--convert", action="store_true", help="go on to the asset, as `usdmat convert` does")
     group = parser.add_argument_group("convert options (with --convert)")
-    group.add_argument("--illumination", choices=("auto", "directional", "diffuse"), default="auto",
-                       help="auto (default): from the scanner profile (dual lamp: diffuse), else directional")
-    group.add_argument("--profile", choices=("arkit", "full"), default="arkit", help="export profile (default arkit)")
-    group.add_argument("--shading", choices=("openpbr", "standard_surface"), default="openpbr")
-    group.add_argument("--geometry", choices=("plane", "sphere", "cloth", "roll"), default="plane")
-    group.add_argument("--max-texture", type=positive_int, metavar="N", help="largest texture edge in pixels")
-    group.add_argument("--exr", action="store_true", help="also write the maps as one half-float OpenEXR")
-    group.add_argument("--threads", type=positive_int, metavar="N", help="inference threads")
+    add_option_arguments(group, OPTIONS)
     group.add_argument("--models", metavar="DIR", help="folder with delight.onnx and svbsdf.onnx")
     parser.add_argument("--json", action="store_true", help="print the scan sidecar (and the asset report) as JSON")
     parser.add_argument("--quiet", action="store_true", help="print nothing but errors")
@@ -86,9 +80,7 @@ def _convert(args, tiff: Path, sidecar: dict, folder: Path, name: str):
     # Scan.device is the contract for "which scanner": convert records it in the provenance and reads its
     # illumination for --illumination auto. Scan.illumination stays "unknown" so the profile (not a guess) decides.
     scan = replace(scan, device=sidecar["device"], metadata={**scan.metadata, "acquisition": acquisition})
-    options = {"name": name, "illumination": args.illumination, "profile": args.profile, "shading": args.shading,
-               "geometry": args.geometry, "max_texture": args.max_texture, "exr": args.exr, "threads": args.threads,
-               "models_dir": args.models}
+    options = {"name": name, "options": options_from_args(args, OPTIONS), "models_dir": args.models}
     if args.quiet or args.json:
         return convert(scan, folder, **options)
     from rich.console import Console

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from usdmat.errors import ConfigError, ExportError, InputError, UsdmatError
+from usdmat.options import ConvertOptions
 
 __all__ = [
     "BUILTIN_EXPORTERS",
@@ -63,10 +64,10 @@ class ExportOptions:
         ppi (of the capture), texel_size (as written), device, illumination, source, models, tool_version.
     """
 
-    shading: str = "openpbr"
-    profile: str = "arkit"
-    geometry: str = "plane"
-    exr: bool = False
+    shading: str = ConvertOptions.shading  # the defaults are ConvertOptions'
+    profile: str = ConvertOptions.profile
+    geometry: str = ConvertOptions.geometry
+    exr: bool = ConvertOptions.exr
     bits: int = 8
     provenance: dict = field(default_factory=dict)
 
@@ -131,16 +132,7 @@ def check_asset_name(name) -> str:
     return name
 
 
-def _check_options(name, formats, shading, profile, geometry, bits) -> None:
-    from usdmat.export.geometry import SHAPES
-    from usdmat.export.mtlx import SHADINGS
-    from usdmat.export.usdz import PROFILES
-
-    check_asset_name(name)
-    for value, allowed, what in ((shading, SHADINGS, "shading"), (profile, PROFILES, "profile"),
-                                 (geometry, SHAPES, "geometry")):
-        if value not in allowed:
-            raise InputError(f"unknown {what} {value!r}; choose one of {', '.join(allowed)}")
+def _check_formats(formats, bits) -> None:
     if bits not in (8, 16):
         raise InputError(f"texture bit depth must be 8 or 16, got {bits}")
     if not formats:
@@ -159,15 +151,13 @@ def _ordered(formats) -> list[str]:
 
 
 def _validate(asset_dir: Path, files: dict, timings: dict, profile: str) -> tuple[list, dict]:
-    """Run usdmat.export.validate.check on the written USD and MaterialX files, when that module is installed.
+    """Run `usdmat.check.check` on the written USD and MaterialX files.
 
     Returns the findings as dicts (paths inside the temporary folder made relative to the asset folder, duplicates
     dropped: checking the .usda also checks the sibling .mtlx) and notes for the report.
     """
-    try:
-        from usdmat.export import validate
-    except ImportError:
-        return [], {"validation": "skipped: usdmat.export.validate is not available"}
+    from usdmat.check import check
+
     start = time.perf_counter()
     prefixes = sorted({str(asset_dir), str(asset_dir.resolve())}, key=len, reverse=True)
     findings: dict[tuple, dict] = {}
@@ -176,7 +166,7 @@ def _validate(asset_dir: Path, files: dict, timings: dict, profile: str) -> tupl
             continue
         kwargs = {"profile": "full"} if role == "usdz" and profile == "full" else {}
         try:
-            found = validate.check(asset_dir / files[role], **kwargs)
+            found = check(asset_dir / files[role], **kwargs)
         except UsdmatError as exc:  # a file usdmat just wrote that cannot even be read is an export failure
             raise ExportError(f"{files[role]}: written but not readable by the validator: {exc}") from exc
         for finding in found:
@@ -192,10 +182,9 @@ def _validate(asset_dir: Path, files: dict, timings: dict, profile: str) -> tupl
     return list(findings.values()), {}
 
 
-def export_asset(svbsdf, out_dir, name: str, *, formats=DEFAULT_FORMATS, shading: str = "openpbr",
-                 profile: str = "arkit", geometry: str = "plane", max_texture: int | None = None,
-                 exr: bool = False, bits: int = 8, provenance: dict | None = None,
-                 report_extra: dict | None = None, validate: bool = True):
+def export_asset(svbsdf, out_dir, name: str, *, options=None, formats=DEFAULT_FORMATS, bits: int = 8,
+                 provenance: dict | None = None, report_extra: dict | None = None, validate: bool = True,
+                 **option_values):
     """Write the asset `out_dir/name/` from an Svbsdf, atomically.
 
     Parameters
@@ -209,13 +198,10 @@ def export_asset(svbsdf, out_dir, name: str, *, formats=DEFAULT_FORMATS, shading
         Asset name: folder, file stem and (made a valid identifier) the USD default prim.
     formats : sequence of str
         Exporter names, looked up in the `usdmat.exporters` entry points.
-    shading : {"openpbr", "standard_surface"}
-    profile : {"arkit", "full"}
-    geometry : {"plane", "sphere", "cloth", "roll"}
-    max_texture : int, optional
-        Longest texture side in pixels; larger maps are downsampled (physical size kept).
-    exr : bool
-        Also write every map into `textures/<name>_maps.exr` (half float).
+    options : usdmat.options.ConvertOptions or None
+        Its shading, profile, geometry, max_texture and exr are the export's (the other options belong to
+        conversion and are ignored here); None: the defaults. Fields given by name in `option_values` apply on top
+        (``shading="standard_surface"``).
     bits : {8, 16}
     provenance : dict, optional
         Capture facts for `UsdmatCaptureAPI`: ppi, device, illumination, source, models. Missing keys come from
@@ -223,7 +209,7 @@ def export_asset(svbsdf, out_dir, name: str, *, formats=DEFAULT_FORMATS, shading
     report_extra : dict, optional
         Stored under `extra` in the report.
     validate : bool
-        Run `usdmat.export.validate.check` on the USD and MaterialX files (skipped if that module is absent).
+        Run `usdmat.check.check` on the USD and MaterialX files.
 
     Returns
     -------
@@ -240,7 +226,9 @@ def export_asset(svbsdf, out_dir, name: str, *, formats=DEFAULT_FORMATS, shading
     from usdmat.export.textures import limit_resolution
 
     formats = list(formats)
-    _check_options(name, formats, shading, profile, geometry, bits)
+    check_asset_name(name)
+    opts = ConvertOptions.build(options, **option_values)
+    _check_formats(formats, bits)
     started = time.perf_counter()
     exporters = [(n, get_exporter(n)) for n in _ordered(formats)]
     meta = dict(getattr(svbsdf, "metadata", {}) or {})
@@ -254,13 +242,13 @@ def export_asset(svbsdf, out_dir, name: str, *, formats=DEFAULT_FORMATS, shading
 
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    maps = limit_resolution(svbsdf, max_texture)
+    maps = limit_resolution(svbsdf, opts.max_texture)
     if maps is not svbsdf:
         timings["resample"] = time.perf_counter() - t0
     prov["texel_size"] = maps.texel_size
     prov["tool_version"] = __version__
-    options = ExportOptions(shading=shading, profile=profile, geometry=geometry, exr=bool(exr), bits=int(bits),
-                            provenance=prov)
+    export_options = ExportOptions(shading=opts.shading, profile=opts.profile, geometry=opts.geometry,
+                                   exr=bool(opts.exr), bits=int(bits), provenance=prov)
 
     out = Path(out_dir)
     try:
@@ -273,7 +261,7 @@ def export_asset(svbsdf, out_dir, name: str, *, formats=DEFAULT_FORMATS, shading
         for exporter_name, exporter in exporters:
             t0 = time.perf_counter()
             try:
-                written = exporter.write(maps, tmp, name, options)
+                written = exporter.write(maps, tmp, name, export_options)
             except UsdmatError as exc:
                 # name the asset folder the user asked for, not the temporary one that is about to vanish
                 raise type(exc)(str(exc).replace(str(tmp), str(final))) from exc
@@ -282,15 +270,16 @@ def export_asset(svbsdf, out_dir, name: str, *, formats=DEFAULT_FORMATS, shading
                                                    f"exporter {exporter_name!r} could not write") from exc
             timings[exporter_name] = time.perf_counter() - t0
             files.update(written or {})
-        validation, notes = (_validate(tmp, files, timings, profile) if validate
+        validation, notes = (_validate(tmp, files, timings, opts.profile) if validate
                              else ([], {"validation": "not requested"}))
         validation = [dict(f) for f in meta.get("findings", ())] + validation  # the reader's, e.g. maps_dir
         files["report"] = REPORT_FILE
         timings["total"] = time.perf_counter() - started
         h, w = maps.shape
         extra = {
-            "options": {"formats": [n for n, _ in exporters], "shading": shading, "profile": profile,
-                        "geometry": geometry, "max_texture": max_texture, "exr": bool(exr), "bits": int(bits)},
+            "options": {"formats": [n for n, _ in exporters], "shading": opts.shading, "profile": opts.profile,
+                        "geometry": opts.geometry, "max_texture": opts.max_texture, "exr": bool(opts.exr),
+                        "bits": int(bits)},
             "material": {"width": w, "height": h, "ppi": maps.ppi, "texel_size": maps.texel_size,
                          "physical_size": list(maps.physical_size),
                          "source_shape": list(svbsdf.shape)},

@@ -15,11 +15,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from usdmat.errors import InputError
+from usdmat.options import GEOMETRIES
 
 __all__ = ["SHAPES", "PreviewMesh", "build_preview", "draped_cloth", "fabric_roll", "plane", "st_scale", "uv_sphere"]
 
 #: Shapes in the order of the `preview` variant set; the first is the default.
-SHAPES = ("plane", "sphere", "cloth", "roll")
+SHAPES = GEOMETRIES  # the choices of ConvertOptions.geometry
 
 # Sizes of the larger preview shapes, chosen to read well at arm's length in AR: a 10 cm ball,
 # a 50 x 60 cm hanging drape and a 40 cm wide bolt of fabric.

@@ -19,6 +19,7 @@ from pathlib import Path
 
 from usdmat.errors import ExportError, InputError
 from usdmat.material import IOR
+from usdmat.options import SHADINGS as OPTION_SHADINGS
 
 __all__ = [
     "SHADINGS",
@@ -30,7 +31,7 @@ __all__ = [
     "validate_document",
 ]
 
-SHADINGS = ("openpbr", "standard_surface")
+SHADINGS = OPTION_SHADINGS  # the choices of ConvertOptions.shading
 SURFACE_NODEDEFS = {
     "openpbr": "ND_open_pbr_surface_surfaceshader",
     "standard_surface": "ND_standard_surface_surfaceshader",

@@ -32,7 +32,7 @@ class AssetReport:
     timings : dict[str, float]
         Step name -> wall seconds ("textures", "usd", ..., "validate", "total").
     validation : list[dict]
-        Findings of `usdmat.export.validate.check` as dicts with keys rule, severity ("error"|"warning"),
+        Findings of `usdmat.check.check` as dicts with keys rule, severity ("error"|"warning"),
         message, path (relative to `asset_dir`).
     models : dict
         Model name -> version (and anything else worth recording) of the networks that made the maps; empty when

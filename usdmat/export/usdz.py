@@ -16,10 +16,11 @@ from __future__ import annotations
 from pathlib import Path
 
 from usdmat.errors import ExportError, InputError
+from usdmat.options import PROFILES as OPTION_PROFILES
 
 __all__ = ["PROFILES", "UsdzExporter"]
 
-PROFILES = ("arkit", "full")
+PROFILES = OPTION_PROFILES  # the choices of ConvertOptions.profile
 
 
 class UsdzExporter:

@@ -1,4 +1,4 @@
-"""usdmat.export.maps_dir: a folder of maps -> Svbsdf, its defaults and its errors."""
+"""usdmat.maps_dir: a folder of maps -> Svbsdf, its defaults and its errors."""
 
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ def rgb(rng):
 
 
 def test_defaults_for_missing_maps(tmp_path, rgb):
-    from usdmat.export.maps_dir import read_maps_dir
+    from usdmat.maps_dir import read_maps_dir
 
     _write(tmp_path, "wool_albedo.png", rgb)
     s = read_maps_dir(tmp_path)
@@ -40,7 +40,7 @@ def test_defaults_for_missing_maps(tmp_path, rgb):
 
 
 def test_every_map_is_decoded(tmp_path, rng, rgb):
-    from usdmat.export.maps_dir import read_maps_dir
+    from usdmat.maps_dir import read_maps_dir
 
     normal = normal_from_xy(rng.uniform(-0.5, 0.5, (24, 32, 2)))
     rough, spec, trans = (rng.random((24, 32), dtype=np.float32) for _ in range(3))
@@ -63,7 +63,7 @@ def test_every_map_is_decoded(tmp_path, rng, rgb):
 
 
 def test_basecolor_alpha_is_the_opacity_without_an_opacity_map(tmp_path, rng, rgb):
-    from usdmat.export.maps_dir import read_maps_dir
+    from usdmat.maps_dir import read_maps_dir
 
     holes = rng.random((24, 32)) > 0.5
     _write(tmp_path, "lace_basecolor.png", np.concatenate([rgb, holes[..., None]], -1))
@@ -75,7 +75,7 @@ def test_basecolor_alpha_is_the_opacity_without_an_opacity_map(tmp_path, rng, rg
 
 def test_exported_textures_read_back_as_the_same_svbsdf(tmp_path, rng):
     from usdmat.export import export_asset
-    from usdmat.export.maps_dir import read_maps_dir
+    from usdmat.maps_dir import read_maps_dir
     from usdmat.material import Svbsdf
 
     h, w = 16, 20
@@ -95,7 +95,7 @@ def test_exported_textures_read_back_as_the_same_svbsdf(tmp_path, rng):
 
 
 def test_missing_basecolor(tmp_path, rng):
-    from usdmat.export.maps_dir import read_maps_dir
+    from usdmat.maps_dir import read_maps_dir
 
     _write(tmp_path, "x_roughness.png", rng.random((16, 16), dtype=np.float32))
     with pytest.raises(InputError, match="no base colour map.*x_roughness.png"):
@@ -103,7 +103,7 @@ def test_missing_basecolor(tmp_path, rng):
 
 
 def test_mismatched_sizes(tmp_path, rgb):
-    from usdmat.export.maps_dir import read_maps_dir
+    from usdmat.maps_dir import read_maps_dir
 
     _write(tmp_path, "x_basecolor.png", rgb)
     _write(tmp_path, "x_normal.png", np.full((12, 16, 3), 0.5, np.float32))
@@ -112,7 +112,7 @@ def test_mismatched_sizes(tmp_path, rgb):
 
 
 def test_two_files_for_one_map(tmp_path, rgb):
-    from usdmat.export.maps_dir import read_maps_dir
+    from usdmat.maps_dir import read_maps_dir
 
     _write(tmp_path, "x_basecolor.png", rgb)
     _write(tmp_path, "x_albedo.png", rgb)
@@ -121,7 +121,7 @@ def test_two_files_for_one_map(tmp_path, rgb):
 
 
 def test_no_resolution_asks_for_ppi(tmp_path, rgb):
-    from usdmat.export.maps_dir import read_maps_dir
+    from usdmat.maps_dir import read_maps_dir
 
     _write(tmp_path, "x_basecolor.png", rgb, ppi=None)
     with pytest.raises(InputError, match="--ppi"):
@@ -130,7 +130,7 @@ def test_no_resolution_asks_for_ppi(tmp_path, rgb):
 
 
 def test_not_a_folder(tmp_path):
-    from usdmat.export.maps_dir import read_maps_dir
+    from usdmat.maps_dir import read_maps_dir
 
     with pytest.raises(InputError, match="does not exist"):
         read_maps_dir(tmp_path / "nope")
@@ -140,7 +140,7 @@ def test_not_a_folder(tmp_path):
 
 
 def test_unreadable_map_is_an_input_error(tmp_path, rgb):
-    from usdmat.export.maps_dir import read_maps_dir
+    from usdmat.maps_dir import read_maps_dir
 
     _write(tmp_path, "x_basecolor.png", rgb)
     (tmp_path / "x_roughness.png").write_bytes(b"\x89PNG\r\n\x1a\n truncated")
@@ -149,7 +149,7 @@ def test_unreadable_map_is_an_input_error(tmp_path, rgb):
 
 
 def test_normals_pointing_into_the_surface_are_a_warning_then_an_error(tmp_path, rgb):
-    from usdmat.export.maps_dir import read_maps_dir
+    from usdmat.maps_dir import read_maps_dir
 
     _write(tmp_path, "m_basecolor.png", rgb)
     encoded = np.empty((24, 32, 3), np.float32)
@@ -167,7 +167,7 @@ def test_normals_pointing_into_the_surface_are_a_warning_then_an_error(tmp_path,
 
 
 def test_maps_ppi_outside_the_plausible_range(tmp_path, rgb):
-    from usdmat.export.maps_dir import read_maps_dir
+    from usdmat.maps_dir import read_maps_dir
 
     _write(tmp_path, "m_basecolor.png", rgb, ppi=20.0)
     with pytest.raises(InputError, match="the resolution the file records .*20 PPI is outside .*50-12800"):

@@ -1,47 +1,26 @@
-"""Validate a usdmat asset: its USD stage or package, its MaterialX network and its report.json.
-
-Rules collect :class:`Finding` objects as data (as usdchecker does); only the CLI prints them.
-USD rules come from `pxr.UsdValidation` (what usd-core 26.11 ships) plus the ARKit rules it dropped
-(:mod:`usdmat.export.rules_arkit`); MaterialX networks are checked with the MaterialX library
-(:mod:`usdmat.export.rules_mtlx`) because usd-core has no usdMtlx plugin.
-
-    >>> from usdmat.export.validate import check
-    >>> [f for f in check("out/denim/denim.usdz") if f.severity == "error"]   # doctest: +SKIP
-    []
+"""USD rules: `pxr.UsdValidation` (what usd-core 26.11 ships) on the default selections and on each preview
+variant, plus the package layout and ARKit rules of `usdmat.check.arkit` and the MaterialX rules of
+`usdmat.check.mtlx`, which run where usd-core's registry knows no MaterialX node ids (it has no usdMtlx plugin).
 """
 
 from __future__ import annotations
 
 import functools
-import json
 import zipfile
 from pathlib import Path
 
+from usdmat.check.findings import Finding
 from usdmat.errors import InputError
-from usdmat.export.findings import SEVERITIES, Finding, count, failed
-from usdmat.schemas import SCHEMAS
 
-__all__ = [
-    "PROFILES",
-    "REPORT_SCHEMA",
-    "SEVERITIES",
-    "USD_EXTENSIONS",
-    "Finding",
-    "check",
-    "count",
-    "failed",
-]
+__all__ = ["MTLX_EXTENSION", "USD_EXTENSIONS", "usd_findings"]
 
-PROFILES = ("auto", "arkit", "full")
 USD_EXTENSIONS = (".usd", ".usda", ".usdc", ".usdz")
 MTLX_EXTENSION = ".mtlx"
-# The JSON Schema for report.json, shipped as package data.
-REPORT_SCHEMA = SCHEMAS / "report.schema.json"
 
 # usd-core has no usdMtlx plugin, so Sdr knows no MaterialX node ids and ShaderSdrCompliance reports every ND_*
 # shader as MissingShaderIdInRegistry. That says nothing about the asset; only that one error, and only for
-# MaterialX ids (rules_mtlx.MTLX_ID_PREFIX), is filtered, and the network is validated with MaterialX instead
-# (rules_mtlx).
+# MaterialX ids (usdmat.check.mtlx.MTLX_ID_PREFIX), is filtered, and the network is validated with MaterialX
+# instead (usdmat.check.mtlx).
 _MISSING_SHADER_ID = "MissingShaderIdInRegistry"
 # usdchecker.cpp drops RootPackageValidator unless --rootPackageOnly: UsdzPackageValidator checks the root package
 # and any nested one, so running both reports every layout error twice.
@@ -51,65 +30,13 @@ _SKIPPED_VALIDATORS = frozenset(("usdUtilsValidators:RootPackageValidator",))
 _MAX_VARIANT_RUNS = 64
 
 
-def check(path, *, profile: str = "auto", mtlx: bool = True, report_schema=None) -> list[Finding]:
-    """Validate a USD layer or package, or a MaterialX document, and the report.json beside it.
-
-    Parameters
-    ----------
-    path : str or Path
-        A `.usd`, `.usda`, `.usdc`, `.usdz` or `.mtlx` file.
-    profile : str
-        "auto" (default: "arkit" for `.usdz`, "full" otherwise), "arkit" (also the ARKit rules of
-        :mod:`usdmat.export.rules_arkit`) or "full" (`pxr.UsdValidation` and MaterialX only).
-    mtlx : bool
-        Validate MaterialX networks (the USD shader prims with `ND_*` ids, and a sibling `<stem>.mtlx` of a
-        non-package layer) with the MaterialX library.
-    report_schema : str or Path or None
-        JSON Schema for a `report.json` found beside `path`; default :data:`REPORT_SCHEMA`. Where the schema file
-        does not exist the report is not checked (an "info" finding says so).
-
-    Returns
-    -------
-    list of Finding
-        In rule order (package, stage, ARKit, MaterialX, report), without duplicates. Empty means clean.
-
-    Raises
-    ------
-    InputError
-        `path` does not exist, is not a file of a supported type, or cannot be read at all (a layer that does not
-        parse, a `.usdz` that is not a zip archive). A package that is readable but broken gives findings instead.
-    """
-    path = Path(path)
-    if profile not in PROFILES:
-        raise InputError(f"unknown profile {profile!r}; expected one of {', '.join(PROFILES)}")
-    if not path.exists():
-        raise InputError(f"{path} does not exist")
-    if not path.is_file():
-        raise InputError(f"{path} is not a file; pass the .usda, .usdz or .mtlx to check")
-    suffix = path.suffix.lower()
-    if suffix == MTLX_EXTENSION:
-        from usdmat.export import rules_mtlx
-
-        findings = rules_mtlx.mtlx_file_rules(path, required=True) if mtlx else []
-    elif suffix in USD_EXTENSIONS:
-        if profile == "auto":
-            profile = "arkit" if suffix == ".usdz" else "full"
-        findings = _usd_findings(path, profile=profile, mtlx=mtlx)
-    else:
-        raise InputError(f"{path} is not a USD file ({', '.join(USD_EXTENSIONS)}) or a MaterialX document (.mtlx)")
-    report = path.parent / "report.json"
-    if report.is_file():
-        findings += _report_findings(report, Path(report_schema) if report_schema else REPORT_SCHEMA)
-    return list(dict.fromkeys(findings))
-
-
-# --------------------------------------------------------------------------------------------------------- USD
-
-
-def _usd_findings(path: Path, *, profile: str, mtlx: bool) -> list[Finding]:
+def usd_findings(path: Path, *, profile: str, mtlx: bool) -> list[Finding]:
+    """Findings for a USD layer or package: package layout, `pxr.UsdValidation` on every variant, ARKit rules
+    (profile "arkit"), usd-core's diagnostics, and the MaterialX networks (with `mtlx`)."""
     from pxr import Tf, Usd, UsdUtils
 
-    from usdmat.export import rules_arkit, rules_mtlx
+    from usdmat.check import arkit as rules_arkit
+    from usdmat.check import mtlx as rules_mtlx
 
     is_package = path.suffix.lower() == ".usdz"
     if is_package and not zipfile.is_zipfile(path):
@@ -179,7 +106,7 @@ def _stage_findings(stage, profile: str, filtered: set[str]) -> list[Finding]:
 
     Paths of the MaterialX shaders whose MissingShaderIdInRegistry error was dropped are added to `filtered`.
     """
-    from usdmat.export import rules_arkit
+    from usdmat.check import arkit as rules_arkit
 
     findings = []
     for error in _validation_context().Validate(stage):
@@ -233,7 +160,7 @@ def _site_path(error) -> str | None:
 
 def _filtered_mtlx_shaders(error) -> list[str]:
     """Prim paths when `error` is MissingShaderIdInRegistry on MaterialX shaders only (see _MISSING_SHADER_ID)."""
-    from usdmat.export.rules_mtlx import is_mtlx_shader
+    from usdmat.check.mtlx import is_mtlx_shader
 
     if error.GetName() != _MISSING_SHADER_ID:
         return []
@@ -258,28 +185,3 @@ def _diagnostic_findings(delegate) -> list[Finding]:
     """usd-core warnings issued while opening and validating (most repeat a validator's error, so only "info")."""
     return [Finding("usd:Diagnostic", "info", " ".join(d.commentary.split()), None)
             for d in delegate.TakeUncoalescedDiagnostics()]
-
-
-# ------------------------------------------------------------------------------------------------- report.json
-
-
-def _report_findings(report: Path, schema_path: Path) -> list[Finding]:
-    if not schema_path.is_file():
-        return [Finding("report:Schema", "info", f"report.json not checked: no schema at {schema_path}",
-                        str(report))]
-    import jsonschema
-
-    try:
-        data = json.loads(report.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        return [Finding("report:Json", "error", f"report.json is not readable JSON: {exc}", str(report))]
-    schema = json.loads(schema_path.read_text(encoding="utf-8"))
-    validator_class = jsonschema.validators.validator_for(schema)
-    try:
-        validator_class.check_schema(schema)
-    except jsonschema.SchemaError as exc:
-        return [Finding("report:Schema", "error", f"the schema {schema_path} is invalid: {exc.message}",
-                        str(schema_path))]
-    errors = sorted(validator_class(schema).iter_errors(data), key=lambda e: list(map(str, e.absolute_path)))
-    return [Finding("report:Schema", "error", error.message,
-                    f"{report}#" + "".join(f"/{part}" for part in error.absolute_path)) for error in errors]

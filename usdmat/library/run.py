@@ -1,11 +1,6 @@
-"""Many scans to one asset library: job planning, resumable skipping and fault-isolated conversion on Dask.
+"""Running a batch: check the arguments, take the library's lock, plan, convert on Dask, write the index.
 
-Planning (expanding the inputs, naming the assets, hashing content and options: :mod:`usdmat.library_jobs`) runs in
-the calling process; each scan to convert becomes one Dask task that runs :func:`usdmat.pipeline.convert` on a worker
-(:mod:`usdmat.library_task`). A finished asset carries a stamp (:data:`STAMP_NAME`) recording the job key it was made
-from, so a rerun skips it; the stamp travels into the library inside the asset folder in one atomic rename, so a
-killed task never leaves anything that looks finished. This module runs the batch and holds its summary;
-:mod:`usdmat.library_index` writes `library.json` and `library.usda`.
+`batch` is the entry point (`usdmat batch`); :class:`BatchSummary` is what it returns.
 """
 
 from __future__ import annotations
@@ -19,43 +14,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from usdmat.errors import ConfigError, ExportError, InputError
-from usdmat.library_dask import run_on_dask
-from usdmat.library_jobs import (
-    SCAN_EXTENSIONS,
-    STAMP_NAME,
-    Job,
-    JobResult,
-    asset_names,
-    content_hash,
-    expand_inputs,
-    full_options,
-    job_key,
-    model_versions,
-    plan_jobs,
-    read_stamp,
-    stamped_result,
-)
-from usdmat.library_task import STAGING_DIR, TASK_DELAY_ENV, run_job
+from usdmat.library.cluster import run_on_dask
+from usdmat.library.plan import JobResult, expand_inputs, model_versions, plan_jobs, stamped_result
+from usdmat.library.task import STAGING_DIR
+from usdmat.options import ConvertOptions
 
-# planning and the worker task live in their own modules; `usdmat.library` stays the import path of their public names
-__all__ = [
-    "SCAN_EXTENSIONS",
-    "STAGING_DIR",
-    "STAMP_NAME",
-    "TASK_DELAY_ENV",
-    "BatchSummary",
-    "Job",
-    "JobResult",
-    "asset_names",
-    "batch",
-    "content_hash",
-    "expand_inputs",
-    "job_key",
-    "model_versions",
-    "plan_jobs",
-    "read_stamp",
-    "run_job",
-]
+__all__ = ["BatchSummary", "batch"]
 
 _LOCK_NAME = ".usdmat-batch.lock"
 _log = logging.getLogger(__name__)
@@ -120,7 +84,7 @@ class BatchSummary:
 
 
 def batch(inputs, library_dir, *, workers=None, scheduler=None, retries=1, threads_per_worker=None, progress=True,
-          **convert_options) -> BatchSummary:
+          options=None, models_dir=None, **option_values) -> BatchSummary:
     """Convert many scans into an asset library on Dask; resumable and fault-isolated.
 
     Parameters
@@ -146,10 +110,13 @@ def batch(inputs, library_dir, *, workers=None, scheduler=None, retries=1, threa
         On an external cluster each task shares its host's cores among the Dask threads there instead.
     progress : bool
         Show a progress bar on stderr.
-    **convert_options
-        Keywords of :func:`usdmat.pipeline.convert` (ppi, illumination, profile, shading, geometry, max_texture,
-        exr, coarse, tile, models_dir). All but `tile` (tiled output equals untiled output) and `models_dir` (the
-        model files' hashes go into the key instead) are part of each job key, so changing one reconverts the library.
+    options : usdmat.options.ConvertOptions or None
+        The conversion options of every scan (None: the defaults); fields given by name in `option_values`
+        (``profile="full"``) apply on top. All but `tile` (tiled output equals untiled output) and `threads` (set
+        per task from the cores, see `threads_per_worker`) are part of each job key
+        (`ConvertOptions.key_fields`), so changing one reconverts the library.
+    models_dir : str, Path or None
+        Folder with the models, as for `convert`; the model files' hashes go into the key, not this path.
 
     Returns
     -------
@@ -180,8 +147,8 @@ def batch(inputs, library_dir, *, workers=None, scheduler=None, retries=1, threa
     if isinstance(inputs, (str, os.PathLike)):
         inputs = [inputs]
     library_dir = Path(library_dir).expanduser().resolve()
-    models_dir = _models_dir_for_workers(convert_options.pop("models_dir", None))
-    options = full_options(convert_options)
+    models_dir = _models_dir_for_workers(models_dir)
+    options = ConvertOptions.build(options, **option_values)
     models = model_versions(models_dir)
     if scheduler is None or models_dir is not None:
         _check_models(models_dir, options)
@@ -193,7 +160,7 @@ def batch(inputs, library_dir, *, workers=None, scheduler=None, retries=1, threa
     except OSError as exc:
         raise ExportError(f"cannot create the library folder {library_dir}: {exc.strerror or exc}") from exc
 
-    from usdmat import library_index
+    from usdmat.library.index import write_index
 
     with _LibraryLock(library_dir):
         shutil.rmtree(library_dir / STAGING_DIR, ignore_errors=True)  # debris of killed tasks; nobody else writes
@@ -213,9 +180,9 @@ def batch(inputs, library_dir, *, workers=None, scheduler=None, retries=1, threa
                         job.name, job.source, job.content_hash, job.key, "pending")
             summary = BatchSummary(library_dir, tuple(results[n] for n in sorted(results)), tuple(unmatched),
                                    time.perf_counter() - started, run["workers"], scheduler)
-            index = library_index.write_index(library_dir, summary.results, batch_info={
+            index = write_index(library_dir, summary.results, batch_info={
                 "workers": summary.workers, "scheduler": scheduler, "retries": retries, "wall_s": summary.wall_s,
-                "options": options, "models_dir": models_dir, "counts": summary.counts,
+                "options": options.key_fields(), "models_dir": models_dir, "counts": summary.counts,
                 "unmatched": [{"input": i, "error": e} for i, e in unmatched],
             })
             return BatchSummary(**{**summary.__dict__, "index": index})
@@ -251,13 +218,13 @@ def _check_some_scan(inputs) -> None:
     raise InputError(f"no scans to convert ({'; '.join(reasons) or 'no inputs given'})")
 
 
-def _check_models(models_dir, options: dict) -> None:
+def _check_models(models_dir, options: ConvertOptions) -> None:
     # one clear ModelError before any cluster starts, instead of the same failure recorded for every scan;
     # delighting is skipped only for scans declared diffuse, so only then may its model be absent
     from usdmat.inference.registry import find_model
 
     find_model("svbsdf", models_dir)
-    if options.get("illumination") != "diffuse":
+    if options.illumination != "diffuse":
         find_model("delight", models_dir)
 
 

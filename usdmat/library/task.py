@@ -13,12 +13,14 @@ import shutil
 import socket
 import time
 import uuid
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from usdmat.errors import UsdmatError
-from usdmat.library_jobs import STAMP_NAME
+from usdmat.library.plan import STAMP_NAME
+from usdmat.options import ConvertOptions
 
-__all__ = ["STAGING_DIR", "TASK_DELAY_ENV", "run_job"]
+__all__ = ["STAGING_DIR", "TASK_DELAY_ENV", "TaskSpec", "run_job"]
 
 #: where tasks build assets before renaming them into place; purged when a batch starts
 STAGING_DIR = ".usdmat-staging"
@@ -26,11 +28,43 @@ STAGING_DIR = ".usdmat-staging"
 TASK_DELAY_ENV = "USDMAT_BATCH_TASK_DELAY"
 
 
-def _task_threads(spec: dict) -> int | None:
+@dataclass(frozen=True)
+class TaskSpec:
+    """Everything one worker task needs to convert one scan into the library (pickled to the worker).
+
+    Parameters
+    ----------
+    name, source, content_hash, key : str
+        Of the planned `usdmat.library.plan.Job`.
+    library_dir : str
+    options : ConvertOptions
+        The batch's conversion options; `threads` is replaced by the task's share of the cores.
+    models_dir : str or None
+    models : dict
+        `model_versions` of the batch, recorded in the stamp when the report has none.
+    threads : int or None
+        onnxruntime threads per conversion; None: decided on the worker from its host's cores and `host_threads`.
+    host_threads : dict of str to int
+        Dask threads per host of an external cluster.
+    """
+
+    name: str
+    source: str
+    content_hash: str
+    key: str
+    library_dir: str
+    options: ConvertOptions = field(default_factory=ConvertOptions)
+    models_dir: str | None = None
+    models: dict = field(default_factory=dict)
+    threads: int | None = None
+    host_threads: dict = field(default_factory=dict)
+
+
+def _task_threads(spec: TaskSpec) -> int | None:
     # on an external cluster only the worker knows its cores; share them among the Dask threads on its host
-    if spec.get("threads") is not None:
-        return spec["threads"]
-    host_threads = spec.get("host_threads") or {}
+    if spec.threads is not None:
+        return spec.threads
+    host_threads = spec.host_threads or {}
     try:
         from distributed import get_worker
         from distributed.comm import get_address_host
@@ -58,7 +92,7 @@ def _relative_files(report, asset_dir: Path, name: str) -> dict:
     return files
 
 
-def run_job(spec: dict, convert_fn=None) -> dict:
+def run_job(spec: TaskSpec, convert_fn=None) -> dict:
     """Convert one scan into the library; the task each Dask worker runs.
 
     The asset is built in ``LIBRARY/.usdmat-staging/<name>-<token>/``, gets its thumbnail and its stamp there, and
@@ -67,9 +101,7 @@ def run_job(spec: dict, convert_fn=None) -> dict:
 
     Parameters
     ----------
-    spec : dict
-        name, source, content_hash, key, library_dir, options (convert keywords), models_dir, threads (or None,
-        then :func:`_task_threads` decides on the worker), host_threads, models (versions for the stamp).
+    spec : TaskSpec
     convert_fn : callable or None
         Stand-in for :func:`usdmat.pipeline.convert` (same signature); for unit tests of this function only.
 
@@ -83,13 +115,13 @@ def run_job(spec: dict, convert_fn=None) -> dict:
     start = time.perf_counter()
     if convert_fn is None:
         from usdmat.pipeline import convert as convert_fn
-    from usdmat import library_index
+    from usdmat.library.index import write_thumbnail
 
-    library_dir = Path(spec["library_dir"])
-    name = spec["name"]
+    library_dir = Path(spec.library_dir)
+    name = spec.name
     staging = library_dir / STAGING_DIR / f"{name}-{uuid.uuid4().hex[:12]}"
     staging.mkdir(parents=True)
-    base = {"name": name, "source": spec["source"], "content_hash": spec["content_hash"], "key": spec["key"],
+    base = {"name": name, "source": spec.source, "content_hash": spec.content_hash, "key": spec.key,
             "worker": f"{socket.gethostname()}:{os.getpid()}"}
     try:
         delay = float(os.environ.get(TASK_DELAY_ENV, "0") or 0)
@@ -102,8 +134,8 @@ def run_job(spec: dict, convert_fn=None) -> dict:
 
             oiio.attribute("threads", int(threads))
         try:
-            report = convert_fn(spec["source"], staging, name=name, threads=threads,
-                                models_dir=spec.get("models_dir"), **spec["options"])
+            report = convert_fn(spec.source, staging, name=name, options=spec.options, threads=threads,
+                                models_dir=spec.models_dir)
         except UsdmatError as exc:
             return dict(base, status="failed", error=str(exc), error_type=type(exc).__name__,
                         timings={"task": time.perf_counter() - start})
@@ -114,12 +146,12 @@ def run_job(spec: dict, convert_fn=None) -> dict:
                         error=f"the asset failed validation: {'; '.join(errors[:3]) or 'see report.json'}",
                         timings={"task": time.perf_counter() - start})
         files = _relative_files(report, asset_dir, name)
-        thumb = library_index.write_thumbnail(asset_dir, name)
+        thumb = write_thumbnail(asset_dir, name)
         if thumb is not None:
             files["thumbnail"] = f"{name}/{thumb.relative_to(asset_dir).as_posix()}"
         timings = {k: float(v) for k, v in (report.timings or {}).items()}
         timings["task"] = time.perf_counter() - start
-        stamp = dict(base, key=spec["key"], options=spec["options"], models=report.models or spec["models"],
+        stamp = dict(base, key=spec.key, options=spec.options.key_fields(), models=report.models or spec.models,
                      timings=timings, files=files, finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
         _retarget_report(asset_dir, report, library_dir / name)
         # the stamp is the last file written, and it reaches LIBRARY/<name> only with the whole folder

@@ -95,10 +95,9 @@ def write_thumbnail(asset_dir, name: str, *, size: int = THUMBNAIL_SIZE) -> Path
 
 def load_index(library_dir) -> dict | None:
     """The parsed `library.json` of a library, or None when there is none or it is unreadable."""
-    try:
-        return json.loads((Path(library_dir) / INDEX_JSON).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return None
+    from usdmat.library.plan import read_json
+
+    return read_json(Path(library_dir) / INDEX_JSON)
 
 
 def _entry(result, library_dir: Path) -> dict:
@@ -125,7 +124,7 @@ def _entry(result, library_dir: Path) -> dict:
 
 def _kept_from_before(library_dir: Path, names: set) -> list[dict]:
     # assets of earlier batches that this one did not touch stay in the index while their folder is intact
-    from usdmat.library_jobs import read_stamp
+    from usdmat.library.plan import read_stamp
 
     previous = load_index(library_dir) or {}
     kept = []

@@ -1,4 +1,4 @@
-"""`usdmat check` and usdmat.export.validate: clean and bad fixtures with their expected rules and exit codes.
+"""`usdmat check` and usdmat.check: clean and bad fixtures with their expected rules and exit codes.
 
 Laid out like usdchecker's testenv (clean/, bad/): every fixture is built here with usd-core
 (UsdUtils.CreateNewARKitUsdzPackage), OpenImageIO and zipfile, so each one says how it was made. Every bad fixture
@@ -19,8 +19,8 @@ pxr = pytest.importorskip("pxr")
 pytest.importorskip("MaterialX")
 
 from usdmat import cli
+from usdmat.check import Finding, check, count, failed
 from usdmat.errors import InputError
-from usdmat.export.validate import Finding, check, count, failed
 
 NORMAL_SCALE, NORMAL_BIAS = (2, 2, 2, 1), (-1, -1, -1, 0)
 

@@ -14,8 +14,8 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from usdmat.errors import ConfigError
 from usdmat.hashing import file_sha256
+from usdmat.options import ConvertOptions
 
 __all__ = [
     "SCAN_EXTENSIONS",
@@ -25,7 +25,6 @@ __all__ = [
     "asset_names",
     "content_hash",
     "expand_inputs",
-    "full_options",
     "job_key",
     "model_versions",
     "plan_jobs",
@@ -38,9 +37,6 @@ SCAN_EXTENSIONS = (".tif", ".tiff", ".png", ".jpg", ".jpeg", ".exr")
 #: per-asset stamp: the job key and results of the conversion that made the folder (written before it is placed)
 STAMP_NAME = ".usdmat-job.json"
 
-# convert() keywords that change nothing in the asset: they stay out of the job key. `tile` is only the inference
-# tile size: tiled output equals untiled output (usdmat.inference.tiling), so a new tile size reconverts nothing.
-_NOT_IN_KEY = ("threads", "progress", "models_dir", "name", "tile")
 
 
 @dataclass(frozen=True)
@@ -227,15 +223,15 @@ def _canonical(value):
     return value
 
 
-def job_key(content: str, options: dict, models: dict) -> str:
+def job_key(content: str, options: ConvertOptions, models: dict) -> str:
     """The key a finished asset is stamped with: equal keys mean the same input, options, models and code.
 
     Parameters
     ----------
     content : str
         :func:`content_hash` of the scan.
-    options : dict
-        convert() options; keywords of ``_NOT_IN_KEY`` (threads, progress, ...) are left out.
+    options : usdmat.options.ConvertOptions
+        Its `key_fields` (every option but threads and tile, defaults included) go into the key.
     models : dict
         :func:`model_versions`.
     """
@@ -243,7 +239,7 @@ def job_key(content: str, options: dict, models: dict) -> str:
 
     doc = {
         "content": content,
-        "options": _canonical({k: v for k, v in options.items() if k not in _NOT_IN_KEY}),
+        "options": _canonical(options.key_fields()),
         "models": _canonical(models),
         "usdmat": __version__,
     }
@@ -268,34 +264,20 @@ def model_versions(models_dir=None) -> dict:
     return versions
 
 
-def read_stamp(asset_dir) -> dict | None:
-    """The stamp of a finished asset folder, or None when there is none or it is unreadable."""
+def read_json(path) -> dict | None:
+    """The parsed JSON file at `path`, or None when there is none or it is unreadable (a stamp, an index)."""
     try:
-        return json.loads((Path(asset_dir) / STAMP_NAME).read_text(encoding="utf-8"))
+        return json.loads(Path(path).read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return None
 
 
-def full_options(convert_options: dict) -> dict:
-    """Every convert() option that goes into the job key, with its effective default where not given.
-
-    Defaults are filled in so that `--profile arkit` and no flag give the same key. Raises ConfigError for a
-    keyword convert() does not take.
-    """
-    import inspect
-
-    from usdmat.pipeline import convert
-
-    params = inspect.signature(convert).parameters
-    unknown = sorted(set(convert_options) - set(params))
-    if unknown:
-        raise ConfigError(f"unknown convert option(s) {unknown}; convert takes {sorted(params)[1:]}")
-    full = {n: p.default for n, p in params.items() if p.kind is p.KEYWORD_ONLY and n not in _NOT_IN_KEY}
-    full.update({k: v for k, v in convert_options.items() if k not in _NOT_IN_KEY})
-    return _canonical(full)
+def read_stamp(asset_dir) -> dict | None:
+    """The stamp of a finished asset folder, or None when there is none or it is unreadable."""
+    return read_json(Path(asset_dir) / STAMP_NAME)
 
 
-def plan_jobs(inputs, library_dir, options: dict, models: dict):
+def plan_jobs(inputs, library_dir, options: ConvertOptions, models: dict):
     """Expand the inputs into jobs and split off the ones already in the library.
 
     Returns

@@ -2,8 +2,8 @@
 standalone `.mtlx` documents, then validate both with the MaterialX library.
 
 usd-core has no usdMtlx plugin, so its registry knows no MaterialX node ids: this is where
-usdmat's MaterialX networks get checked. Each rule returns a list of :class:`~usdmat.export.findings.Finding`;
-:func:`usdmat.export.validate.check` runs them.
+usdmat's MaterialX networks get checked. Each rule returns a list of :class:`~usdmat.check.findings.Finding`;
+:func:`usdmat.check.check` runs them.
 """
 
 from __future__ import annotations
@@ -11,8 +11,8 @@ from __future__ import annotations
 import functools
 from pathlib import Path
 
+from usdmat.check.findings import Finding
 from usdmat.errors import InputError
-from usdmat.export.findings import Finding
 
 __all__ = ["MTLX_ID_PREFIX", "is_mtlx_shader", "mtlx_file_rules", "usd_network_rules"]
 

@@ -6,7 +6,7 @@ package usdmat writes (docs/ARCHITECTURE.md, Asset layout), plus a stdlib readin
 package: usd-core cannot even open some (a compressed root layer makes `Usd.Stage.Open` fail, so no validator runs
 on it), and reads others whose zip directory is forged.
 
-Each rule returns a list of :class:`~usdmat.export.findings.Finding`; nothing here prints or raises for a bad asset.
+Each rule returns a list of :class:`~usdmat.check.findings.Finding`; nothing here prints or raises for a bad asset.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import struct
 import zipfile
 from pathlib import Path, PurePosixPath
 
-from usdmat.export.findings import Finding
+from usdmat.check.findings import Finding
 
 __all__ = [
     "ARKIT_LAYER_EXTENSIONS",
@@ -273,22 +273,19 @@ def _binding_rules(prim) -> list[Finding]:
         if not rel.GetName().startswith(UsdShade.Tokens.materialBinding):
             continue
         targets = rel.GetTargets()
-        if len(targets) == 1:
-            binding = UsdShade.MaterialBindingAPI.DirectBinding(rel)
-            if not binding.GetMaterial():
-                findings.append(Finding("arkit:MaterialBinding", "error",
-                                        f"binding targets <{binding.GetMaterialPath()}>, which is not a Material",
-                                        str(rel.GetPath())))
-        elif len(targets) == 2:
-            binding = UsdShade.MaterialBindingAPI.CollectionBinding(rel)
-            if not binding.GetMaterial():
-                findings.append(Finding("arkit:MaterialBinding", "error",
-                                        f"binding targets <{binding.GetMaterialPath()}>, which is not a Material",
-                                        str(rel.GetPath())))
-            if not binding.GetCollection():
-                findings.append(Finding("arkit:MaterialBinding", "error",
-                                        f"binding targets collection <{binding.GetCollectionPath()}>, which does "
-                                        "not exist", str(rel.GetPath())))
+        if len(targets) not in (1, 2):
+            continue
+        # one target: a direct binding to a material; two: a collection and the material bound to it
+        api = UsdShade.MaterialBindingAPI
+        binding = api.DirectBinding(rel) if len(targets) == 1 else api.CollectionBinding(rel)
+        if not binding.GetMaterial():
+            findings.append(Finding("arkit:MaterialBinding", "error",
+                                    f"binding targets <{binding.GetMaterialPath()}>, which is not a Material",
+                                    str(rel.GetPath())))
+        if len(targets) == 2 and not binding.GetCollection():
+            findings.append(Finding("arkit:MaterialBinding", "error",
+                                    f"binding targets collection <{binding.GetCollectionPath()}>, which does "
+                                    "not exist", str(rel.GetPath())))
     return findings
 
 

@@ -1,6 +1,6 @@
 """Running a batch's jobs on Dask: an embedded `distributed.LocalCluster` or an external scheduler.
 
-Each job becomes one task (:func:`usdmat.library_task.run_job`), largest scan first; a task whose worker process died
+Each job becomes one task (:func:`usdmat.library.task.run_job`), largest scan first; a task whose worker process died
 is submitted again up to `retries` times, and Ctrl-C cancels what is still running. Used by :func:`usdmat.library.batch`.
 """
 
@@ -10,8 +10,8 @@ import logging
 import os
 
 from usdmat.errors import ConfigError
-from usdmat.library_jobs import Job, JobResult
-from usdmat.library_task import run_job
+from usdmat.library.plan import Job, JobResult
+from usdmat.library.task import TaskSpec, run_job
 
 __all__ = ["run_on_dask"]
 
@@ -57,9 +57,8 @@ def run_on_dask(todo, results, *, library_dir, options, models, models_dir, work
 
         def submit(job: Job):
             attempts[job.name] = attempts.get(job.name, 0) + 1
-            spec = {"name": job.name, "source": job.source, "content_hash": job.content_hash, "key": job.key,
-                        "library_dir": str(library_dir), "options": options, "models_dir": models_dir, "models": models,
-                        "threads": threads, "host_threads": host_threads}
+            spec = TaskSpec(job.name, job.source, job.content_hash, job.key, str(library_dir), options=options,
+                            models_dir=models_dir, models=models, threads=threads, host_threads=host_threads)
             future = client.submit(run_job, spec, key=f"usdmat-{job.name}-{job.key[:12]}-{attempts[job.name]}",
                                    retries=retries, pure=False, priority=priority[job.name])
             by_key[future.key] = job
