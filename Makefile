@@ -27,7 +27,7 @@ test: install-dev
 test-blender: install-dev
 	test -x .venv-blender/bin/python || $(PYTHON) -m venv .venv-blender
 	.venv-blender/bin/pip install --quiet bpy==5.0.1
-	USDMAT_BLENDER_PYTHON=.venv-blender/bin/python $(BIN)/python -m pytest -m blender tests/test_blender.py
+	USDMAT_BLENDER_PYTHON=.venv-blender/bin/python $(BIN)/python -m pytest -m blender tests/export/test_blender.py
 
 lint: install-dev
 	$(BIN)/ruff check usdmat tests bench

@@ -23,7 +23,7 @@ TARGET_S = 15.0  # wall seconds for one preview at the default size
 
 
 def main(argv=None) -> int:
-    from usdmat.export.maps_dir import read_maps_dir
+    from usdmat.maps_dir import read_maps_dir
     from usdmat.preview import available
     from usdmat.preview.render import DEFAULT_SPP, DEFAULT_TILE, render_preview
 

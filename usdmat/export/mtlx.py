@@ -1,8 +1,9 @@
 """The MaterialX network of an asset, built with the MaterialX library and validated against its standard nodes.
 
-One builder makes both forms ARCHITECTURE section 4 asks for: the standalone `<name>.mtlx`, and (translated prim by
-prim in `usdmat.export.usd`) the MaterialX network under `outputs:mtlx:surface` of the USD Material. Building both
-from one `mx.Document` keeps them from drifting apart.
+One builder makes both forms an asset carries (docs/ARCHITECTURE.md, Asset layout): the standalone
+`<name>.mtlx`, and (translated prim by prim in `usdmat.export.usd`) the MaterialX network under
+`outputs:mtlx:surface` of the USD Material. Building both from one `mx.Document` keeps them from drifting
+apart.
 
 Shading models (input names checked against the MaterialX 1.39.5 libraries):
 
@@ -18,6 +19,7 @@ from pathlib import Path
 
 from usdmat.errors import ExportError, InputError
 from usdmat.material import IOR
+from usdmat.options import SHADINGS as OPTION_SHADINGS
 
 __all__ = [
     "SHADINGS",
@@ -29,7 +31,7 @@ __all__ = [
     "validate_document",
 ]
 
-SHADINGS = ("openpbr", "standard_surface")
+SHADINGS = OPTION_SHADINGS  # the choices of ConvertOptions.shading
 SURFACE_NODEDEFS = {
     "openpbr": "ND_open_pbr_surface_surfaceshader",
     "standard_surface": "ND_standard_surface_surfaceshader",

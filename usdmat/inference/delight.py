@@ -4,7 +4,7 @@ The network works in the encoding it was trained in: the linear scan is sRGB-enc
 saturates there), standardised with the model's input statistics, and the network predicts an RGB residual. The
 delit image is ``I_d = destd(std(I_l) + residual)`` with the diffuse-set statistics, decoded back to linear.
 
-Shading lives at every scale (ARCHITECTURE section 3): glints on threads, weave relief, and wrinkles or lid shadows
+Shading lives at every scale: glints on threads, weave relief, and wrinkles or lid shadows
 that span centimetres. A U-Net whose receptive field is a few millimetres cannot see a wrinkle, so a *coarse pass*
 runs the same network on the scan box-downsampled by a factor f and takes the low-frequency band of the residual
 from it:
@@ -172,7 +172,7 @@ def delight(scan, *, model=None, models_dir=None, threads: int | None = None, pr
     DelitScan at the scan's resolution and PPI.
     """
     from usdmat.inference.registry import load_model
-    from usdmat.inference.resample import resample_image, resampled_shape, target_ppi, upsample_add
+    from usdmat.inference.resample import resample_image, to_working_ppi, upsample_add
     from usdmat.inference.tiling import infer
 
     if model is None:
@@ -189,14 +189,11 @@ def delight(scan, *, model=None, models_dir=None, threads: int | None = None, pr
         return None if progress is None else (lambda done, total: progress(stage, done, total))
 
     t0 = time.perf_counter()
-    work_ppi = target_ppi(scan.ppi, info.ppi_range)
-    linear = scan.image
-    if work_ppi is not None:
-        shape = resampled_shape(scan.shape, scan.ppi, work_ppi)
-        linear = resample_image(scan.image, shape)
-        details["resampled"] = {"from_ppi": scan.ppi, "to_ppi": work_ppi, "shape": list(shape)}
-    else:
+    linear, work_ppi, resampled = to_working_ppi(scan.image, scan.ppi, info.ppi_range)
+    if resampled is None:
         work_ppi = scan.ppi
+    else:
+        details["resampled"] = resampled
     x = encode_input(linear, info.input_mean, info.input_std)
     del linear
     timings["delight.encode"] = time.perf_counter() - t0
