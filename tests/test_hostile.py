@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from onnx_fixtures import corrupt_file, delight_model, tiny_models
+from onnx_fixtures import corrupt_file, delight_model, tiny_models, trust_models
 
 from usdmat import color, imageio
 from usdmat.errors import EXIT_CODES
@@ -65,7 +65,9 @@ _TEMPORARY = re.compile(r"^\..+\.\d+\.[a-z0-9_]{8}\.(tmp|old)(\..*)?$")
 
 @pytest.fixture(scope="module")
 def models(tmp_path_factory):
-    return tiny_models(tmp_path_factory.mktemp("models"))
+    folder = tiny_models(tmp_path_factory.mktemp("models"))
+    trust_models(folder)  # every case follows the network path: kill-in-inference needs M_BSDF to run
+    return folder
 
 
 def _pixels(size=32, seed=0) -> np.ndarray:
