@@ -1,0 +1,409 @@
+"""Registration of turned scans into the first scan's frame.
+
+Each later scan is tried at every quarter turn, mirrored and not: a rigid (Euclidean) ECC fit of the silhouettes'
+signed distance transforms on a coarse grid, scored by the correlation of high-passed log texture and its local energy
+(lighting-invariant proxies, `usdmat.measure.proxy`). The best turn is then refined by ECC on the high-passed texture
+at a finer grid, kept only when it improves the texture correlation. A scan that matches best mirrored, or matches no
+turn at all, is an input error. Without a silhouette (a sample filling the frame) the shift comes from phase
+correlation of the texture instead of the outlines' centroids.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from usdmat.errors import InputError
+from usdmat.measure.proxy import _cv2, highpass_log, resize_to, signed_distance, silhouette, texture_energy
+
+__all__ = ["Placement", "Registration", "register", "rescale_matrix", "warp_to_reference"]
+
+COARSE_SIDE = 384
+FINE_SIDE = 1536
+#: Below this texture score (correlation of high-pass plus of energy) no turn matches: a different sample.
+MIN_SCORE = 0.25
+#: A mirrored candidate must beat the best unmirrored one by this much to be reported as a mirrored scan.
+MIRROR_MARGIN = 0.15
+
+
+@dataclass(frozen=True, eq=False)
+class Placement:
+    """Where one scan's sample lies relative to scan 0.
+
+    Attributes
+    ----------
+    index : int, position of the scan in the set
+    matrix : (2, 3) float64, maps scan 0 pixel coordinates (x = column, y = row) to this scan's, full resolution
+    quarter_turns : int in 0..3, the detected quarter-turn multiple (counterclockwise as displayed)
+    angle_deg : float, the whole turn (counterclockwise as displayed), in (-180, 180]
+    shift_px : (float, float), where scan 0's centre lands, minus the centre (dx, dy)
+    residual_px : float, RMS distance between the two outlines after registration (nan without outlines)
+    texture_ncc : float, correlation of the high-passed log texture after registration (-1..1)
+    score : float, texture + energy correlation of the chosen turn
+    runner_up : float, the best score among the other turns (how clearly the turn was found)
+    method : str, "silhouette", "silhouette+texture", "texture" or "identity"
+    """
+
+    index: int
+    matrix: np.ndarray
+    quarter_turns: int
+    angle_deg: float
+    shift_px: tuple
+    residual_px: float
+    texture_ncc: float
+    score: float
+    runner_up: float
+    method: str
+
+    def to_dict(self) -> dict:
+        def num(x):
+            return None if not np.isfinite(x) else round(float(x), 4)
+
+        return {"index": self.index, "quarter_turns": self.quarter_turns, "angle_deg": num(self.angle_deg),
+                "shift_px": [num(v) for v in self.shift_px], "residual_px": num(self.residual_px),
+                "texture_ncc": num(self.texture_ncc), "score": num(self.score), "runner_up": num(self.runner_up),
+                "method": self.method, "matrix": np.asarray(self.matrix).round(6).tolist()}
+
+
+@dataclass(frozen=True, eq=False)
+class Registration:
+    """Every scan's placement in scan 0's frame.
+
+    Attributes
+    ----------
+    placements : tuple of Placement, one per scan (scan 0's is the identity)
+    outline : (H, W) bool or None, scan 0's filled silhouette at full resolution (None: the sample fills the frame)
+    shape : (H, W), the frame of every scan
+    """
+
+    placements: tuple
+    outline: np.ndarray | None
+    shape: tuple
+
+    def to_dict(self) -> dict:
+        later = [p for p in self.placements[1:] if np.isfinite(p.residual_px)]
+        return {"placements": [p.to_dict() for p in self.placements],
+                "max_residual_px": round(max((p.residual_px for p in later), default=0.0), 4) if later else None,
+                "outline_found": self.outline is not None}
+
+
+def rescale_matrix(matrix: np.ndarray, scale_from: float, scale_to: float) -> np.ndarray:
+    """The same motion in pixel coordinates of another resolution (area resize: x_to = (x_from + 0.5) a - 0.5)."""
+    a = scale_to / scale_from
+    p = np.array([[a, 0.0, 0.5 * (a - 1)], [0.0, a, 0.5 * (a - 1)], [0.0, 0.0, 1.0]])
+    pinv = np.linalg.inv(p)
+    m = np.vstack([np.asarray(matrix, np.float64), [0.0, 0.0, 1.0]])
+    return (p @ m @ pinv)[:2]
+
+
+def _angle(matrix: np.ndarray) -> float:
+    """Counterclockwise-on-screen angle of a rigid map in row-down coordinates, degrees."""
+    return float(np.degrees(np.arctan2(-matrix[1, 0], matrix[0, 0])))
+
+
+def _rigid(angle_deg: float, centre_from, centre_to) -> np.ndarray:
+    a = np.deg2rad(angle_deg)
+    rot = np.array([[np.cos(a), np.sin(a)], [-np.sin(a), np.cos(a)]])
+    t = np.asarray(centre_to, float) - rot @ np.asarray(centre_from, float)
+    return np.hstack([rot, t[:, None]]).astype(np.float32)
+
+
+def _centroid(mask: np.ndarray) -> np.ndarray:
+    rows, cols = np.nonzero(mask)
+    return np.array([cols.mean(), rows.mean()])
+
+
+def _warp(image: np.ndarray, matrix: np.ndarray, shape, *, nearest: bool = False, border: float = 0.0) -> np.ndarray:
+    """``image`` (this scan's frame) resampled into scan 0's frame through ``matrix`` (scan 0 -> this scan)."""
+    cv2 = _cv2()
+    flags = (cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR) | cv2.WARP_INVERSE_MAP
+    return cv2.warpAffine(np.ascontiguousarray(image), np.asarray(matrix, np.float64), (shape[1], shape[0]),
+                          flags=flags, borderMode=cv2.BORDER_CONSTANT, borderValue=border)
+
+
+def warp_to_reference(image: np.ndarray, placement: Placement, shape) -> tuple[np.ndarray, np.ndarray]:
+    """One scan resampled into scan 0's frame (bilinear) and the mask of pixels it covers.
+
+    Returns
+    -------
+    image : (H, W, C) float32 in scan 0's frame (0 outside the scan)
+    valid : (H, W) bool, the pixels whose source lies inside the scan, one pixel in from its edge
+    """
+    warped = _warp(np.asarray(image, np.float32), placement.matrix, shape)
+    h, w = np.asarray(image).shape[:2]
+    inside = np.zeros((h, w), np.uint8)
+    inside[1:-1, 1:-1] = 1
+    valid = _warp(inside, placement.matrix, shape, nearest=True) > 0
+    return warped, valid
+
+
+def _ncc(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> float:
+    if mask.sum() < 16:
+        return -1.0
+    x, y = a[mask].astype(np.float64), b[mask].astype(np.float64)
+    x -= x.mean()
+    y -= y.mean()
+    d = np.sqrt((x * x).sum() * (y * y).sum())
+    return float((x * y).sum() / d) if d > 0 else 0.0
+
+
+def _erode(mask: np.ndarray, px: int) -> np.ndarray:
+    cv2 = _cv2()
+    if px < 1:
+        return mask.astype(bool)
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * px + 1, 2 * px + 1))
+    return cv2.erode(mask.astype(np.uint8), k).astype(bool)
+
+
+def _compose(outer: np.ndarray, inner: np.ndarray) -> np.ndarray:
+    """The affine map x -> outer(inner(x)), (2, 3)."""
+    a = np.vstack([np.asarray(outer, np.float64), [0.0, 0.0, 1.0]])
+    b = np.vstack([np.asarray(inner, np.float64), [0.0, 0.0, 1.0]])
+    return (a @ b)[:2]
+
+
+def _ecc(template: np.ndarray, moving: np.ndarray, init: np.ndarray, mask=None, iterations: int = 80, blur: int = 1):
+    """Rigid ECC from ``init``; (matrix, correlation), or (init, nan) when it does not converge.
+
+    OpenCV's Euclidean ECC recovers its angle with an arcsine, so it only works for turns well under 90 degrees: the
+    moving image is first resampled through ``init`` and ECC fits the small residual motion from the identity."""
+    cv2 = _cv2()
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, iterations, 1e-6)
+    m = None if mask is None else np.ascontiguousarray(mask, np.uint8)
+    pre = _warp(np.ascontiguousarray(moving, np.float32), init, template.shape)
+    eye = np.array([[1, 0, 0], [0, 1, 0]], np.float32)
+    try:
+        cc, warp = cv2.findTransformECC(np.ascontiguousarray(template, np.float32), pre, eye,
+                                        cv2.MOTION_EUCLIDEAN, criteria, m, blur)
+    except cv2.error:
+        return np.asarray(init, np.float32), float("nan")
+    return _compose(init, warp).astype(np.float32), float(cc)
+
+
+@dataclass
+class _Level:
+    """One scan's proxies at one resolution."""
+
+    scale: float
+    shape: tuple
+    outline: np.ndarray | None
+    sdt: np.ndarray | None
+    hp: np.ndarray
+    energy: np.ndarray
+    fine_energy: np.ndarray
+
+
+def _level(image: np.ndarray, scale: float, outline_full: np.ndarray | None = None, *, sigma: float = 2.0) -> _Level:
+    small = resize_to(image, scale)
+    if outline_full is not None:
+        outline = resize_to(outline_full.astype(np.float32), scale) > 0.5
+    else:
+        outline = silhouette(small)
+    hp = highpass_log(small, sigma)
+    reach = max(4.0, 0.02 * max(small.shape[:2]))
+    return _Level(scale, small.shape[:2], outline, None if outline is None else signed_distance(outline, reach),
+                  hp, texture_energy(hp, 1.5 * sigma), texture_energy(highpass_log(small, 1.0), 1.5))
+
+
+def _flipped(level: _Level) -> _Level:
+    """The proxies of the scan mirrored left to right."""
+    def flip(a):
+        return None if a is None else np.ascontiguousarray(a[:, ::-1])
+
+    return _Level(level.scale, level.shape, flip(level.outline), flip(level.sdt), flip(level.hp), flip(level.energy),
+                  flip(level.fine_energy))
+
+
+def _score(ref: _Level, mov: _Level, matrix: np.ndarray) -> tuple[float, float, float]:
+    """(texture + energy correlation, texture correlation, outline IoU) of a candidate placement."""
+    shape = ref.shape
+    valid = _warp(np.ones(mov.shape, np.uint8), matrix, shape, nearest=True) > 0
+    margin = max(2, int(round(0.01 * max(shape))))
+    if ref.outline is not None and mov.outline is not None:
+        warped_outline = _warp(mov.outline.astype(np.uint8), matrix, shape, nearest=True) > 0
+        union = (ref.outline | warped_outline).sum()
+        iou = float((ref.outline & warped_outline).sum() / union) if union else 0.0
+        region = _erode(ref.outline, margin) & _erode(warped_outline, margin) & valid
+    else:
+        iou = float("nan")
+        region = _erode(valid, margin)
+    fine = _warp(mov.fine_energy, matrix, shape)
+    en = _warp(mov.energy, matrix, shape)
+    ncc_fine = _ncc(ref.fine_energy, fine, region)
+    ncc_en = _ncc(ref.energy, en, region)
+    ncc_hp = abs(_ncc(ref.hp, _warp(mov.hp, matrix, shape), region))
+    return ncc_fine + ncc_en + ncc_hp + (iou if np.isfinite(iou) else 0.0), ncc_fine, iou
+
+
+def _phase_shift(ref: np.ndarray, mov: np.ndarray) -> tuple[float, float]:
+    cv2 = _cv2()
+    window = cv2.createHanningWindow((ref.shape[1], ref.shape[0]), cv2.CV_32F)
+    (dx, dy), _ = cv2.phaseCorrelate(np.ascontiguousarray(ref, np.float32), np.ascontiguousarray(mov, np.float32),
+                                     window)
+    return dx, dy
+
+
+def _candidate(ref: _Level, mov: _Level, quarter: int, max_error_deg: float) -> tuple[np.ndarray, float]:
+    """Coarse placement at ``quarter`` turns: phase correlation of the high-passed texture over a grid of residual
+    angles (the strongest peak wins), then rigid ECC on the texture. Returns (matrix, phase-correlation peak)."""
+    cv2 = _cv2()
+    h, w = ref.shape
+    centre = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
+    if ref.sdt is not None and mov.sdt is not None:
+        init = _rigid(90.0 * quarter, _centroid(ref.outline), _centroid(mov.outline))
+        warp, cc = _ecc(ref.sdt, mov.sdt, init, blur=5)
+        return warp, cc
+    window = cv2.createHanningWindow((w, h), cv2.CV_32F)
+    best = None
+    steps = max(1, int(np.ceil(max_error_deg / 1.0)))
+    for delta in np.linspace(-max_error_deg, max_error_deg, 2 * steps + 1):
+        base = _rigid(90.0 * quarter + float(delta), centre, centre)
+        turned = _warp(mov.energy, base, ref.shape)
+        (dx, dy), peak = cv2.phaseCorrelate(ref.energy, turned, window)
+        if best is None or peak > best[0]:
+            # turned(x) = ref(x - d), so ref(x) = mov(R (x + d))
+            cand = base.copy()
+            cand[:, 2] = base[:, 2] + base[:, :2] @ np.array([dx, dy], np.float32)
+            best = (peak, cand)
+    peak, init = best
+    warp, cc = _ecc(ref.energy, mov.energy, init, mask=_erode(np.ones(ref.shape, bool), 4), blur=5)
+    if not np.isfinite(cc) or abs(_angle(warp) - _angle(init)) > 2.0 or np.abs(warp[:, 2] - init[:, 2]).max() > 0.05 * max(h, w):
+        warp = init
+    return warp, float(peak)
+
+
+def _outline_residual(ref_outline: np.ndarray, mov_outline: np.ndarray, matrix: np.ndarray) -> float:
+    """RMS distance (px) from the registered outline of the moving scan to scan 0's outline."""
+    cv2 = _cv2()
+    shape = ref_outline.shape
+    warped = _warp(mov_outline.astype(np.uint8), matrix, shape, nearest=True)
+    k = np.ones((3, 3), np.uint8)
+    edge_ref = (ref_outline.astype(np.uint8) - cv2.erode(ref_outline.astype(np.uint8), k)) > 0
+    edge_mov = (warped - cv2.erode(warped, k)) > 0
+    if edge_ref.sum() < 8 or edge_mov.sum() < 8:
+        return float("nan")
+    dist = cv2.distanceTransform((~edge_ref).astype(np.uint8), cv2.DIST_L2, 5)
+    return float(np.sqrt(np.mean(dist[edge_mov] ** 2)))
+
+
+def register(images, *, names=None, max_error_deg: float = 6.0) -> Registration:
+    """Place every scan of a turned set in scan 0's frame.
+
+    Parameters
+    ----------
+    images : sequence of (H, W, 3) float32, linear, all the same shape; scan 0 first
+    names : sequence of str or None, how errors name the scans (default "scan 1", ...)
+    max_error_deg : how far from a quarter turn the sample may have been placed (searched in 1-degree steps)
+
+    Returns
+    -------
+    Registration
+
+    Raises
+    ------
+    InputError
+        Frames of different sizes; a scan that matches best mirrored (scanned face down, or flipped by software);
+        a scan that matches no turn (a different sample).
+    """
+    images = [np.asarray(im, np.float32) for im in images]
+    names = list(names) if names is not None else [f"scan {i}" for i in range(len(images))]
+    if len(images) < 2:
+        raise InputError("a turned set needs at least two scans")
+    shape = images[0].shape[:2]
+    for name, im in zip(names, images):
+        if im.ndim != 3 or im.shape[2] != 3:
+            raise InputError(f"{name}: expected an RGB image, got shape {im.shape}")
+        if im.shape[:2] != shape:
+            raise InputError(f"{name} is {im.shape[1]}x{im.shape[0]} px but {names[0]} is {shape[1]}x{shape[0]}: "
+                             "scan every turn with the same scan area")
+    side = max(shape)
+    coarse = min(1.0, COARSE_SIDE / side)
+    fine = min(1.0, FINE_SIDE / side)
+    outline_full = silhouette(resize_to(images[0], min(1.0, 2048 / side)))
+    if outline_full is not None and outline_full.shape != shape:
+        outline_full = _resize_mask(outline_full, shape)
+    ref_c = _level(images[0], coarse)
+    ref_f = ref_c if fine == coarse else _level(images[0], fine)
+    placements = [Placement(0, np.array([[1.0, 0, 0], [0, 1.0, 0]]), 0, 0.0, (0.0, 0.0), 0.0, 1.0, float("nan"),
+                            float("nan"), "identity")]
+    levels = [_level(im, coarse) for im in images[1:]]
+    # table[k][mirrored][q] = (score, matrix): every scan at every quarter turn, as laid and mirrored
+    table = []
+    for k, mov_c in enumerate(levels, start=1):
+        if (ref_c.outline is None) != (mov_c.outline is None):
+            raise InputError(f"{names[k]}: the sample's outline is found in only one of {names[0]} and {names[k]}; "
+                             "lay the sample fully inside the scan area, on the same backing, in every scan")
+        row = []
+        for mirrored in (False, True):
+            mov = _flipped(mov_c) if mirrored else mov_c
+            cands = []
+            for q in range(4):
+                warp, _ = _candidate(ref_c, mov, q, max_error_deg)
+                off = (_angle(warp) - 90.0 * q + 180.0) % 360.0 - 180.0
+                score = _score(ref_c, mov, warp)[0] if abs(off) <= max_error_deg + 2.0 else -np.inf
+                cands.append((score, warp))
+            row.append(cands)
+        table.append(row)
+    straight, score_s = _assign(table, False)
+    flipped, score_f = _assign(table, True)
+    if score_f > score_s + MIRROR_MARGIN * len(table):
+        raise InputError(f"{names[1]}..{names[-1]} look mirrored relative to {names[0]} (match {score_f:.2f} flipped, "
+                         f"{score_s:.2f} as laid): scan every turn face down on the glass, and do not flip scans in "
+                         "software")
+    for k, (mov_c, q) in enumerate(zip(levels, straight), start=1):
+        score, warp_c = table[k - 1][0][q]
+        others = [table[k - 1][0][j][0] for j in range(4) if j != q]
+        runner = max(others)
+        if not np.isfinite(score) or score < MIN_SCORE:
+            raise InputError(f"{names[k]} does not match {names[0]} at any quarter turn (match score {score:.2f}): "
+                             "is it the same sample?")
+        method = "silhouette" if ref_c.outline is not None else "texture"
+        warp_f = rescale_matrix(warp_c, coarse, fine).astype(np.float32)
+        mov_f = mov_c if fine == coarse else _level(images[k], fine)
+        base = _score(ref_f, mov_f, warp_f)[1]
+        region = None
+        if ref_f.outline is not None:
+            region = _erode(ref_f.outline, max(2, int(round(0.01 * max(ref_f.shape)))))
+        refined, cc = _ecc(ref_f.fine_energy, mov_f.fine_energy, warp_f, mask=region)
+        if np.isfinite(cc) and abs(_angle(refined) - _angle(warp_f)) < 3.0:
+            ncc_r = _score(ref_f, mov_f, refined)[1]
+            if ncc_r > base:
+                warp_f, base = refined, ncc_r
+                method = "silhouette+texture" if method == "silhouette" else "texture"
+        full = rescale_matrix(warp_f, fine, 1.0)
+        residual = float("nan")
+        if ref_f.outline is not None and mov_f.outline is not None:
+            residual = _outline_residual(ref_f.outline, mov_f.outline, warp_f) / fine
+        angle = _angle(full)
+        h, w = shape
+        centre = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
+        moved = full[:, :2] @ centre + full[:, 2] - centre
+        placements.append(Placement(k, full, int(q), angle, (float(moved[0]), float(moved[1])), residual, base,
+                                    float(score), float(runner), method))
+    return Registration(tuple(placements), outline_full, tuple(shape))
+
+
+def _assign(table, mirrored: bool) -> tuple[tuple, float]:
+    """The quarter turns of scans 1.. that a hand-turned set can have, with the best total match score.
+
+    Two scans: a half turn. Three: quarter, half, three-quarter turns in one direction ({1, 2} or {3, 2}). Four: the
+    three other quarter turns, in any order. Each scan is at a different turn, none at scan 0's.
+    """
+    from itertools import permutations
+
+    n = len(table)
+    if n == 1:
+        options = [(2,)]
+    elif n == 2:
+        options = [p for p in permutations((1, 2, 3), 2) if 2 in p]
+    else:
+        options = list(permutations((1, 2, 3), 3))
+    m = 1 if mirrored else 0
+    best = max(options, key=lambda opt: sum(table[k][m][q][0] for k, q in enumerate(opt)))
+    return best, float(sum(table[k][m][q][0] for k, q in enumerate(best)))
+
+
+def _resize_mask(mask: np.ndarray, shape) -> np.ndarray:
+    cv2 = _cv2()
+    return cv2.resize(mask.astype(np.uint8), (shape[1], shape[0]), interpolation=cv2.INTER_NEAREST) > 0

@@ -1,0 +1,242 @@
+"""Synthetic measured-capture sets: one sample scanned 2-4 times, turned by hand between scans, plus two-backing and
+backlit scans, with the truth in the first scan's frame (for `usdmat.measure`'s tests and benchmark).
+
+The sample is a material cut to a blob-shaped silhouette lying on the white lid's background. Each scan re-renders the
+*physically turned* sample with the existing flatbed simulator (`usdmat.synth.scanner`): the lamp stays fixed in
+scanner coordinates, the maps are rotated and shifted (normals rotated with them), so the shading moves around the
+sample as on a real flatbed. One scanner, one sensor draw (gain, white balance, bit depth) for the whole set; every
+scan has its own noise. Backlit scans are a simple model the simulator lacks: a transparency unit of slowly varying
+level E behind the sheet, seen through holes fully and through the sheet as E·T·A.
+"""
+
+from __future__ import annotations
+
+import numbers
+from dataclasses import dataclass
+
+import numpy as np
+
+from usdmat.errors import InputError
+from usdmat.material import Svbsdf
+from usdmat.synth.config import SynthConfig
+from usdmat.synth.materials import make_material
+from usdmat.synth.noise import log_uniform, uniform
+from usdmat.synth.pool import get_pool
+from usdmat.synth.render import check_size, resolve_families
+from usdmat.synth.scanner import Backing, draw_directional, render_cf
+from usdmat.synth.sensor import apply_sensor, draw_sensor
+
+__all__ = ["TURNS", "TurnedSet", "render_turned_set", "turn_matrix", "warp_material"]
+
+#: Quarter turns of the scans of a set with 2, 3 or 4 scans (a half turn for two, quarter turns otherwise).
+TURNS = {2: (0, 2), 3: (0, 1, 2), 4: (0, 1, 2, 3)}
+
+
+@dataclass(frozen=True, eq=False)
+class TurnedSet:
+    """A synthetic measured-capture set and its truth.
+
+    Attributes
+    ----------
+    scans : tuple of (H, W, 3) float32, sRGB-encoded, [0, 1]: the turned scans over the white lid, scan 0 first
+    truth : Svbsdf, the sample in scan 0's frame (opacity False outside the sample and in its holes)
+    height : (H, W) float32, metres, scan 0's frame (0 at the glass, negative above it)
+    matrices : tuple of (2, 3) float64: scan 0 pixel (x = column, y = row) -> scan k pixel; identity for scan 0
+    angles_deg : tuple of float, each scan's turn, counterclockwise as displayed
+    black : (H, W, 3) float32 sRGB-encoded or None: scan 0's placement over a black card
+    backlit, backlit_empty : (H, W, 3) float32 sRGB-encoded or None: transparency-unit scans with and without the
+        sample (scan 0's placement)
+    ppi : float
+    params : dict, JSON-ready: lamp, backings, sensor, placements
+    """
+
+    scans: tuple
+    truth: Svbsdf
+    height: np.ndarray
+    matrices: tuple
+    angles_deg: tuple
+    black: np.ndarray | None
+    backlit: np.ndarray | None
+    backlit_empty: np.ndarray | None
+    ppi: float
+    params: dict
+
+
+def turn_matrix(angle_deg: float, shift_px, shape: tuple[int, int]) -> np.ndarray:
+    """(2, 3) affine map from scan 0 pixels to the pixels of a scan turned by ``angle_deg`` (counterclockwise as
+    displayed) about the image centre and shifted by ``shift_px`` = (dx, dy) (columns, rows)."""
+    h, w = shape
+    a = np.deg2rad(float(angle_deg))
+    c, s = np.cos(a), np.sin(a)
+    rot = np.array([[c, s], [-s, c]])  # counterclockwise on screen, in row-down coordinates
+    centre = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
+    t = centre + np.asarray(shift_px, float) - rot @ centre
+    return np.hstack([rot, t[:, None]])
+
+
+def warp_material(material: Svbsdf, height: np.ndarray, matrix: np.ndarray) -> tuple[Svbsdf, np.ndarray]:
+    """The material and height physically moved by ``matrix`` (scan 0 -> scan k pixels), in scan k's frame.
+
+    Maps are resampled bilinearly (opacity at 0.5); tangent-space normals turn with the sample: their (x, y) rotate by
+    the matrix's angle (+Y is image up, so a counterclockwise turn on screen is counterclockwise in tangent space).
+    Outside the moved sample: a hole (opacity False, flat normal, zero albedo and height).
+    """
+    import cv2
+
+    h, w = material.shape
+    m = np.asarray(matrix, np.float64)
+
+    def warp(arr, border=0.0):
+        return cv2.warpAffine(np.ascontiguousarray(arr, np.float32), m, (w, h), flags=cv2.INTER_LINEAR,
+                              borderMode=cv2.BORDER_CONSTANT, borderValue=border)
+
+    angle = np.arctan2(-m[1, 0], m[0, 0])  # counterclockwise on screen (see turn_matrix)
+    c, s = np.float32(np.cos(angle)), np.float32(np.sin(angle))
+    n = warp(material.normal)
+    nx = c * n[..., 0] - s * n[..., 1]
+    ny = s * n[..., 0] + c * n[..., 1]
+    n[..., 0], n[..., 1] = nx, ny
+    opacity = warp(material.opacity.astype(np.float32)) > 0.5
+    n[~opacity] = (0.0, 0.0, 1.0)
+    n[..., 2] = np.maximum(n[..., 2], 1e-4)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    moved = Svbsdf(albedo=np.clip(warp(material.albedo), 0, 1), normal=n,
+                   roughness=np.clip(warp(material.roughness, 1.0), 0, 1),
+                   specular=np.clip(warp(material.specular), 0, 1),
+                   transmittance=np.clip(warp(material.transmittance), 0, 1), opacity=opacity,
+                   texel_size=material.texel_size, metadata=dict(material.metadata))
+    moved_height = np.where(opacity, warp(height), np.float32(0.0)).astype(np.float32)
+    return moved, moved_height
+
+
+def _blob(rng: np.random.Generator, shape: tuple[int, int], fill: float) -> np.ndarray:
+    """A smooth, irregular sample outline: an ellipse with low-order radial ripples, about ``fill`` of the frame's
+    half-side in radius. (H, W) bool."""
+    h, w = shape
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    cy, cx = (h - 1) / 2.0, (w - 1) / 2.0
+    rot = uniform(rng, (0.0, np.pi))
+    ax = fill * uniform(rng, (0.8, 1.0))
+    ay = fill * uniform(rng, (0.6, 0.85))
+    u = ((xx - cx) * np.cos(rot) + (yy - cy) * np.sin(rot)) / (w / 2.0)
+    v = (-(xx - cx) * np.sin(rot) + (yy - cy) * np.cos(rot)) / (h / 2.0)
+    theta = np.arctan2(v, u)
+    r = np.sqrt((u / ax) ** 2 + (v / ay) ** 2)
+    ripple = np.ones_like(theta)
+    for k in (1, 2, 3):
+        ripple += uniform(rng, (0.0, 0.07)) * np.cos(k * theta + uniform(rng, (0.0, 2 * np.pi)))
+    return r <= ripple
+
+
+def _backlight(rng: np.random.Generator, shape: tuple[int, int]) -> np.ndarray:
+    """A transparency unit's light level, (H, W) float32 near 1 with a slow fall-off toward one side."""
+    h, w = shape
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    a = uniform(rng, (0.0, 2 * np.pi))
+    ramp = (np.cos(a) * (xx / max(w - 1, 1) - 0.5) + np.sin(a) * (yy / max(h - 1, 1) - 0.5))
+    return (uniform(rng, (0.9, 0.98)) + uniform(rng, (0.0, 0.06)) * ramp).astype(np.float32)
+
+
+def render_turned_set(seed: int, size: int = 256, *, turns: int = 4, families=None, ppi: float | None = None,
+                      pool_split: str | None = None, max_angle_deg: float = 3.0, max_shift_px: float | None = None,
+                      fill: float = 0.7, backings: bool = False, backlit: bool = False, sensor: bool = True,
+                      direction: int | None = None, config: SynthConfig | None = None) -> TurnedSet:
+    """Render one turned set (and optionally its two-backing and backlit scans).
+
+    Parameters
+    ----------
+    seed : int >= 0; the same arguments give the same bytes
+    size : int, pixels per side of every scan (16-4096)
+    turns : {2, 3, 4}, number of turned scans
+    families, pool_split : as `usdmat.synth.render.render_sample` (default procedural only)
+    ppi : float or None (None: drawn in the simulator's range)
+    max_angle_deg : hand-placement error: each later scan's turn is off its quarter turn by up to this
+    max_shift_px : hand-placement shift per axis (None: 6 % of ``size``)
+    fill : sample radius as a fraction of the half-frame
+    backings : also render scan 0's placement over a black card (`TurnedSet.black`)
+    backlit : also render transparency-unit scans with and without the sample
+    sensor : apply the sensor model (noise, quantisation); False gives exact calibrated radiance, sRGB-encoded
+    direction : +1 (counterclockwise), -1 or None (drawn): which way the sample is turned
+    config : SynthConfig or None
+
+    Returns
+    -------
+    TurnedSet
+    """
+    import cv2  # noqa: F401  (needed by warp_material; fail before rendering anything)
+
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or int(seed) < 0:
+        raise InputError(f"seed must be a non-negative integer, got {seed!r}")
+    if turns not in TURNS:
+        raise InputError(f"turns must be 2, 3 or 4, got {turns!r}")
+    size = check_size(size)
+    cfg = config or SynthConfig()
+    names = resolve_families(families, pool_split)
+    streams = [np.random.default_rng(s) for s in np.random.SeedSequence(int(seed)).spawn(6)]
+    rng_mat, rng_scan, rng_place, rng_sensor, rng_noise, rng_backlit = streams
+    ppi_value = float(ppi) if ppi is not None else log_uniform(rng_scan, cfg.sensor.ppi_range)
+    pool = get_pool(pool_split, cfg.pool) if pool_split is not None else None
+    mat = make_material(rng_mat, (size, size), ppi_value, families=names, pool=pool, config=cfg)
+    blob = _blob(rng_place, (size, size), fill)
+    s = mat.svbsdf
+    opacity = s.opacity & blob
+    normal = s.normal.copy()
+    normal[~opacity] = (0.0, 0.0, 1.0)
+    truth = s.replace(opacity=opacity, normal=normal)
+    height = np.where(opacity, mat.height, np.float32(0.0)).astype(np.float32)
+
+    illum = draw_directional(rng_scan, cfg.scanner)
+    # The lid's height above the glass sets the width of the sample's rim shadow on it. A synthetic sample is a crop
+    # of `size` texels (often a centimetre or two); a real swatch is about 10 cm: the gap is scaled by the ratio so
+    # the rim shadow has the width relative to the sample that it has on a real scan.
+    gap_scale = min(1.0, size * s.texel_size / 0.1)
+    gap = (mat.thickness + uniform(rng_scan, cfg.scanner.lid_extra_gap_mm) * 1e-3) * gap_scale
+    v = uniform(rng_scan, cfg.scanner.white_backing_albedo)
+    white = Backing("white", (v, v * uniform(rng_scan, (0.97, 1.0)), v * uniform(rng_scan, (0.92, 1.0))), gap)
+    k = uniform(rng_scan, cfg.scanner.black_backing_albedo)
+    black = Backing("black", (k, k, k), gap)
+    draw = draw_sensor(rng_sensor, cfg.sensor, scan_axis=illum.lamps[0].axis)
+    gain = (1.0 + draw.column_gain_sigma * rng_sensor.standard_normal(size)).astype(np.float32)
+    noise_streams = [np.random.default_rng(x) for x in np.random.SeedSequence(int(seed) + 7919).spawn(8)]
+
+    def capture(linear_cf, i):
+        if not sensor:
+            from usdmat.synth.sensor import encode_only
+
+            return encode_only(linear_cf)
+        return apply_sensor(linear_cf, draw, noise_streams[i], element_gain=gain, allow_jpeg=False)
+
+    sign = int(direction) if direction in (-1, 1) else int(rng_place.choice([-1, 1]))
+    shift_max = 0.06 * size if max_shift_px is None else float(max_shift_px)
+    scans, matrices, angles = [], [], []
+    for i, q in enumerate(TURNS[turns]):
+        if i == 0:
+            angle, shift = 0.0, (0.0, 0.0)
+        else:
+            angle = sign * 90.0 * q + uniform(rng_place, (-max_angle_deg, max_angle_deg))
+            shift = (uniform(rng_place, (-shift_max, shift_max)), uniform(rng_place, (-shift_max, shift_max)))
+        m = turn_matrix(angle, shift, (size, size))
+        moved, moved_h = (truth, height) if i == 0 else warp_material(truth, height, m)
+        scans.append(capture(render_cf(moved, moved_h, illum, white,
+                                       lid_blur_max_px=cfg.scanner.lid_light_blur_max_px), i))
+        matrices.append(m)
+        angles.append(float(angle))
+    black_scan = None
+    if backings:
+        black_scan = capture(render_cf(truth, height, illum, black,
+                                       lid_blur_max_px=cfg.scanner.lid_light_blur_max_px), 5)
+    lit = empty = None
+    if backlit:
+        level = _backlight(rng_backlit, (size, size))
+        passing = np.where(opacity[None], truth.transmittance[None] * np.moveaxis(truth.albedo, -1, 0), 1.0)
+        lit = capture((passing * level[None]).astype(np.float32), 6)
+        empty = capture(np.repeat(level[None], 3, axis=0), 7)
+    params = {
+        "seed": int(seed), "size": size, "turns": turns, "ppi": ppi_value, "family": mat.params.get("family"),
+        "angles_deg": angles, "matrices": [m.tolist() for m in matrices],
+        "lamp": illum.to_dict(), "lid_gap_scale": gap_scale, "white_backing": white.to_dict(), "black_backing": black.to_dict(),
+        "sensor": dict(draw.to_dict(), enabled=bool(sensor)), "material": mat.params,
+    }
+    return TurnedSet(scans=tuple(scans), truth=truth, height=height, matrices=tuple(matrices),
+                     angles_deg=tuple(angles), black=black_scan, backlit=lit, backlit_empty=empty, ppi=ppi_value,
+                     params=params)
