@@ -1,0 +1,199 @@
+"""Opacity and transmittance from two backings (white lid vs black card) or from a transparency-unit (backlit) scan.
+
+Two backings (two-background matting): the same placement scanned over the white lid and over a black card differ
+only by the lamp light that crossed the sheet, reached the backing and came back. Through a hole that is the full
+difference of the two backings; through the sheet it crossed twice, ``D / ΔB = T·A · P̄`` with ``P̄`` the light that
+reached the lid around the point (the lid spreads it over about its gap), solved by a fixed-point iteration. The
+backing colours are measured where the frame's edge (or a hole) shows them.
+
+Backlit: a transparency-unit scan over the empty unit's light is the fraction of light crossing the sheet, once:
+``L / E = T·A`` on the sheet and 1 in a hole.
+
+Either way a pixel is a hole where the fraction lies above the midpoint between the sheet's typical value and 1.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from usdmat.errors import InputError
+from usdmat.measure.proxy import backing_colour, luminance
+
+__all__ = ["BackingResult", "backlit", "transmittance_from", "two_backings"]
+
+#: Used when no part of the scans shows the backing (a sample filling the frame, without holes).
+DEFAULT_WHITE = 0.85
+DEFAULT_BLACK = 0.04
+
+
+@dataclass(frozen=True, eq=False)
+class BackingResult:
+    """What the backings measured, in scan 0's frame.
+
+    Attributes
+    ----------
+    opacity : (H, W) bool, False in holes and outside the sample
+    passing : (H, W) float32, the measured fraction (D / ΔB or L / E): 1 in a hole, about T·A·P̄ or T·A on the sheet
+    transmitted : (H, W) float32, luminance of T·A on the sheet (0 in holes): the share of light it lets through once
+    lid_light : (H, W, 3) float32 or None, the lid's light seen through the sheet in the white-lid scan (two
+        backings only), to subtract from white-lid scans before solving for albedo
+    levels : dict, the backing / backlight levels used and where they came from
+    method : str, "two backings" or "backlit"
+    """
+
+    opacity: np.ndarray
+    passing: np.ndarray
+    transmitted: np.ndarray
+    lid_light: np.ndarray | None
+    levels: dict
+    method: str
+
+    def to_dict(self) -> dict:
+        sheet = self.opacity
+        return {"method": self.method, "levels": self.levels,
+                "hole_fraction": round(float(1.0 - sheet.mean()), 5),
+                "transmitted_mean": round(float(self.transmitted[sheet].mean()) if sheet.any() else 0.0, 5)}
+
+
+def _check_pair(a: np.ndarray, b: np.ndarray, names) -> None:
+    if a.shape != b.shape or a.ndim != 3 or a.shape[2] != 3:
+        raise InputError(f"{names[0]} and {names[1]} must be RGB scans of one size, got {a.shape} and {b.shape}")
+
+
+def _holes(fraction: np.ndarray, region: np.ndarray | None) -> tuple[np.ndarray, float]:
+    """Hole mask from a passing fraction: above the midpoint of the sheet's typical value and 1."""
+    inside = fraction if region is None else fraction[region]
+    sheet_values = inside[inside < 0.5]
+    typical = float(np.median(sheet_values)) if sheet_values.size else 0.0
+    threshold = 0.5 * (1.0 + typical)
+    return fraction > threshold, threshold
+
+
+def _blur(x: np.ndarray, sigma: float) -> np.ndarray:
+    import cv2
+
+    return cv2.GaussianBlur(x.astype(np.float32), (0, 0), sigma) if sigma > 0 else x
+
+
+def two_backings(white: np.ndarray, black: np.ndarray, *, lid_spread_px: float = 3.0, iterations: int = 6,
+                 names=("the white-lid scan", "the black-backing scan")) -> BackingResult:
+    """Opacity and T·A from one placement scanned over the white lid and over a black card.
+
+    Parameters
+    ----------
+    white, black : (H, W, 3) float32, linear, calibrated, same placement
+    lid_spread_px : Gaussian spread (px) of the light that crosses the sheet, reaches the lid and comes back
+    iterations : fixed-point iterations for T·A under the lid's spread
+
+    Returns
+    -------
+    BackingResult
+
+    Raises
+    ------
+    InputError
+        Different sizes; the two files swapped (the "black" scan is the brighter where the backing shows).
+    """
+    w = np.asarray(white, np.float32)
+    b = np.asarray(black, np.float32)
+    _check_pair(w, b, names)
+    cw, spread_w = backing_colour(w)
+    cb, spread_b = backing_colour(b)
+    lw, lb = float(luminance(cw[None, None])[0, 0]), float(luminance(cb[None, None])[0, 0])
+    diff = luminance(w) - luminance(b)
+    edge_shows_backing = spread_w < 0.08 and spread_b < 0.08 and abs(lw - lb) > 0.05
+    if edge_shows_backing:
+        if lw < lb:
+            raise InputError(f"{names[1]} is brighter than {names[0]} where the backing shows ({lb:.3f} vs "
+                             f"{lw:.3f}): are the white-lid and black-backing files swapped?")
+        white_c, black_c, source = cw, cb, "measured at the frame's edge"
+    else:
+        strong = np.abs(diff) >= np.quantile(np.abs(diff), 0.98)
+        if np.abs(diff[strong]).mean() > 0.1:
+            if np.median(diff[strong]) < 0:
+                raise InputError(f"{names[1]} is brighter than {names[0]} through the sample's holes: are the "
+                                 "white-lid and black-backing files swapped?")
+            white_c, black_c, source = np.median(w[strong], 0), np.median(b[strong], 0), "measured in the holes"
+        else:
+            white_c = np.full(3, DEFAULT_WHITE, np.float32)
+            black_c = np.full(3, DEFAULT_BLACK, np.float32)
+            source = "default (no hole or edge shows the backing)"
+    delta = np.maximum(np.asarray(white_c, np.float32) - np.asarray(black_c, np.float32), 1e-3)
+    delta_y = float(luminance(delta[None, None])[0, 0])
+    fraction = np.clip(diff / delta_y, 0.0, 1.5).astype(np.float32)
+    holes, threshold = _holes(fraction, None)
+    opacity = ~holes
+    of = opacity.astype(np.float32)
+    # Per channel (the light crosses the sheet twice, so colour enters squared): D / ΔB = TA · blur(TA·O + (1 - O)).
+    # Being quadratic in TA, sensor noise on an opaque sheet would come out as sqrt(noise): fractions under three
+    # noise deviations (noise from the pixel-to-pixel MAD) are zero.
+    per_channel = np.clip((w - b) / delta[None, None, :], 0.0, 1.5).astype(np.float32)
+    planes = []
+    noise = 0.0
+    for c in range(3):
+        f = per_channel[..., c]
+        sheet_f = f[opacity]
+        sigma = 1.4826 * float(np.median(np.abs(sheet_f - _blur(f, 1.0)[opacity]))) if sheet_f.size else 0.0
+        noise = max(noise, sigma)
+        smooth = _blur(f, 0.7)
+        clean = np.where(opacity & (smooth < 3.0 * sigma), 0.0, smooth).astype(np.float32)
+        ta = np.where(opacity, np.sqrt(np.clip(clean, 0.0, 1.0)), 0.0).astype(np.float32)  # no-spread start
+        for _ in range(iterations):
+            reach = _blur(ta * of + (1.0 - of), lid_spread_px)
+            ta = np.where(opacity, np.clip(clean / np.maximum(reach, 1e-3), 0.0, 1.0), 0.0).astype(np.float32)
+        planes.append(ta)
+    ta = luminance(np.stack(planes, axis=-1))
+    scale = (np.asarray(white_c, np.float32) / delta)[None, None, :]
+    lid = np.where(opacity[..., None], (w - b) * scale, 0.0).astype(np.float32)
+    levels = {"white": [round(float(x), 4) for x in white_c], "black": [round(float(x), 4) for x in black_c],
+              "source": source, "hole_threshold": round(threshold, 4), "lid_spread_px": lid_spread_px,
+              "noise": round(noise, 5)}
+    return BackingResult(opacity, fraction, ta, np.maximum(lid, 0.0), levels, "two backings")
+
+
+def backlit(lit: np.ndarray, empty: np.ndarray | None = None, *, names=("the backlit scan",
+                                                                         "the empty backlit scan")) -> BackingResult:
+    """Opacity and T·A from a transparency-unit scan and, optionally, the empty unit's scan.
+
+    Without ``empty`` the unit's light is taken as uniform: its level where the frame's edge shows it, else 1.0 (a
+    scanner calibrates its transparency unit to read 1).
+    """
+    l = np.asarray(lit, np.float32)
+    if empty is not None:
+        e = np.asarray(empty, np.float32)
+        _check_pair(l, e, names)
+        level = np.maximum(luminance(e), 1e-3)
+        if float(np.median(luminance(l))) > 1.05 * float(np.median(level)):
+            raise InputError(f"{names[0]} is brighter than {names[1]}: are the two backlit files swapped?")
+        source = "empty backlit scan"
+    else:
+        c, spread = backing_colour(l)
+        if spread < 0.08 and float(luminance(c[None, None])[0, 0]) > 0.3:
+            level = np.float32(luminance(c[None, None])[0, 0])
+            source = "measured at the frame's edge"
+        else:
+            level = np.float32(1.0)
+            source = "default 1.0 (calibrated transparency unit)"
+    fraction = np.clip(luminance(l) / level, 0.0, 1.5).astype(np.float32)
+    holes, threshold = _holes(fraction, None)
+    opacity = ~holes
+    ta = np.where(opacity, np.clip(fraction, 0.0, 1.0), 0.0).astype(np.float32)
+    levels = {"source": source, "hole_threshold": round(threshold, 4)}
+    return BackingResult(opacity, fraction, ta, None, levels, "backlit")
+
+
+def transmittance_from(transmitted: np.ndarray, albedo: np.ndarray, opacity: np.ndarray) -> np.ndarray:
+    """T = (T·A) / A per pixel (luminance), clipped to [0, 1] and to the energy budget T·A <= 1 - A; 0 in holes.
+
+    Parameters
+    ----------
+    transmitted : (H, W) float32, T·A
+    albedo : (H, W, 3) float32, linear
+    opacity : (H, W) bool
+    """
+    a = np.maximum(luminance(albedo), 1e-3)
+    t = np.clip(transmitted / a, 0.0, 1.0)
+    t = np.minimum(t, np.clip((1.0 - a) / a, 0.0, 1.0))
+    return np.where(opacity, t, 0.0).astype(np.float32)

@@ -1,0 +1,203 @@
+"""Robust per-pixel Lambertian photometric stereo over registered turned scans, in linear light.
+
+A calibrated flatbed scan of a matte sheet reads ``I = A (n · l) / cos θ`` (a flat white sheet reads 1: see
+`usdmat.synth.scanner`), so with every scan's lamp direction ``l_k`` in scan 0's frame, ``g = A n`` solves the linear
+system ``I_k = g · (l_k / cos θ)``. Per pixel, on luminance:
+
+- four or more observations: least squares; when they disagree beyond a tolerance, the leave-one-out prediction of
+  the darkest observation says whether it is shadowed (it received under ``shadow_ratio`` of its predicted light), and
+  otherwise the brightest one is taken for a glint; the rejected one is left out;
+- three: the exact solution;
+- two (a half turn): the minimum-norm solution, which measures the tilt along the lamp's axis only.
+
+Saturated and missing (outside a scan) observations never enter. The colour albedo is the shading-weighted mean of
+each channel. Pixels with too few usable observations are not measured; the caller falls back to a single-scan
+estimate there.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from usdmat.errors import InputError
+
+__all__ = ["PhotometricResult", "solve"]
+
+
+@dataclass(frozen=True, eq=False)
+class PhotometricResult:
+    """The photometric-stereo fit in scan 0's frame.
+
+    Attributes
+    ----------
+    albedo : (H, W, 3) float32, linear, [0, 1]; valid where ``measured``
+    normal : (H, W, 3) float32, unit, tangent space (+Y image up); flat where not ``measured``
+    measured : (H, W) bool, pixels fitted from enough observations
+    used : (H, W) uint8, observations that entered each pixel's fit
+    glint : (H, W) int8, index of the observation rejected as a glint, -1 for none
+    shadow : (H, W) int8, index of the observation rejected as shadowed, -1 for none
+    glint_excess : (H, W) float32, the glint's light above the Lambertian prediction (calibrated units), 0 for none
+    residual : (H, W) float32, RMS misfit of the used observations over the albedo (relative), nan if not measured
+    partial : bool, True for a two-scan set: the tilt across the lamp's axis is not measured (set to 0)
+    lights : (K, 3) float64, the lamp directions used, scan 0's tangent frame
+    """
+
+    albedo: np.ndarray
+    normal: np.ndarray
+    measured: np.ndarray
+    used: np.ndarray
+    glint: np.ndarray
+    shadow: np.ndarray
+    glint_excess: np.ndarray
+    residual: np.ndarray
+    partial: bool
+    lights: np.ndarray
+
+    def summary(self, region: np.ndarray | None = None) -> dict:
+        """Coverage and fit figures over ``region`` (default: every pixel), JSON-ready."""
+        region = np.ones(self.measured.shape, bool) if region is None else region.astype(bool)
+        n = max(int(region.sum()), 1)
+        meas = self.measured & region
+        res = self.residual[meas]
+        return {
+            "coverage": round(float(meas.sum()) / n, 5),
+            "pixels_in_region": int(region.sum()),
+            "observations_used_mean": round(float(self.used[region].mean()) if region.any() else 0.0, 3),
+            "glint_fraction": round(float(((self.glint >= 0) & region).sum()) / n, 5),
+            "shadow_fraction": round(float(((self.shadow >= 0) & region).sum()) / n, 5),
+            "residual_rms_relative": round(float(np.sqrt(np.mean(res ** 2))) if res.size else float("nan"), 5),
+            "residual_median_relative": round(float(np.median(res)) if res.size else float("nan"), 5),
+            "normals": "tilt along the lamp's axis only (two scans)" if self.partial else "full",
+        }
+
+
+def _lsq(y: np.ndarray, use: np.ndarray, lights: np.ndarray, min_obs: int) -> tuple[np.ndarray, np.ndarray]:
+    """g per pixel from the used observations, grouped by which ones are used (at most 2^K groups).
+
+    y : (K, N) float32; use : (K, N) bool; lights : (K, 3). Returns g (3, N) float32 and ok (N,) bool."""
+    k = y.shape[0]
+    code = np.zeros(y.shape[1], np.int32)
+    for i in range(k):
+        code |= use[i].astype(np.int32) << i
+    g = np.zeros((3, y.shape[1]), np.float32)
+    ok = np.zeros(y.shape[1], bool)
+    for c in np.unique(code):
+        rows = [i for i in range(k) if c >> i & 1]
+        if len(rows) < min_obs:
+            continue
+        sel = code == c
+        pinv = np.linalg.pinv(lights[rows]).astype(np.float32)  # (3, m); minimum norm for m = 2
+        g[:, sel] = pinv @ y[rows][:, sel]
+        ok[sel] = True
+    return g, ok
+
+
+def solve(images, valid, lights: np.ndarray, *, ring_tol: float = 0.06, shadow_ratio: float = 0.6,
+          saturation: float = 0.98, band_rows: int = 256) -> PhotometricResult:
+    """Fit albedo and normals to registered scans.
+
+    Parameters
+    ----------
+    images : sequence of K (H, W, 3) float32, linear, calibrated (white sheet = 1), in scan 0's frame
+    valid : sequence of K (H, W) bool, where each scan has data (`warp_to_reference`)
+    lights : (K, 3) unit lamp directions in scan 0's tangent frame (`lamp_directions`)
+    ring_tol : relative disagreement of four or more observations above which one is rejected
+    shadow_ratio : a darkest observation under this fraction of its leave-one-out prediction is a shadow
+    saturation : observations at or above this (any channel) are clipped glints and never used
+    band_rows : rows per processing band (memory: about 60 bytes per pixel of band, whatever the image size)
+
+    Returns
+    -------
+    PhotometricResult
+
+    Raises
+    ------
+    InputError
+        Fewer than two scans, or scans and masks of different shapes.
+    """
+    k = len(images)
+    if k < 2 or len(valid) != k or np.asarray(lights).shape != (k, 3):
+        raise InputError(f"photometric stereo needs >= 2 scans with one mask and one light each, got {k} scans, "
+                         f"{len(valid)} masks, lights of shape {np.asarray(lights).shape}")
+    h, w = images[0].shape[:2]
+    for im, v in zip(images, valid):
+        if im.shape != (h, w, 3) or v.shape != (h, w):
+            raise InputError(f"photometric stereo: every scan must be ({h}, {w}, 3) with a ({h}, {w}) mask")
+    lights = np.asarray(lights, np.float64)
+    scaled = lights / lights[:, 2:3]  # I = g · l / cos θ
+    min_obs = 2 if k == 2 else 3
+    albedo = np.zeros((h, w, 3), np.float32)
+    normal = np.zeros((h, w, 3), np.float32)
+    normal[..., 2] = 1.0
+    measured = np.zeros((h, w), bool)
+    used_n = np.zeros((h, w), np.uint8)
+    glint = np.full((h, w), -1, np.int8)
+    shadow = np.full((h, w), -1, np.int8)
+    excess = np.zeros((h, w), np.float32)
+    residual = np.full((h, w), np.nan, np.float32)
+    for r0 in range(0, h, band_rows):
+        r1 = min(r0 + band_rows, h)
+        rgb = np.stack([np.asarray(im[r0:r1], np.float32).reshape(-1, 3) for im in images])  # (K, N, 3)
+        y = (0.2126 * rgb[..., 0] + 0.7152 * rgb[..., 1] + 0.0722 * rgb[..., 2]).astype(np.float32)
+        ok_obs = np.stack([np.asarray(v[r0:r1]).reshape(-1) for v in valid]) & (rgb.max(axis=-1) < saturation)
+        use = ok_obs.copy()
+        n = y.shape[1]
+        gl = np.full(n, -1, np.int8)
+        sh = np.full(n, -1, np.int8)
+        ex = np.zeros(n, np.float32)
+        if k >= 4:
+            full = ok_obs.sum(axis=0) >= 4
+            idx = np.nonzero(full)[0]
+            if idx.size:
+                yy, uu = y[:, idx], ok_obs[:, idx]
+                g_all, _ = _lsq(yy, uu, scaled, 3)
+                pred = scaled @ g_all
+                mean = np.maximum(np.where(uu, yy, 0).sum(0) / np.maximum(uu.sum(0), 1), 1e-4)
+                dev = np.where(uu, np.abs(yy - pred), 0).max(0) / mean
+                big = np.where(uu, yy, np.inf)
+                dark = np.argmin(big, axis=0)
+                bright = np.argmax(np.where(uu, yy, -np.inf), axis=0)
+                cols = np.arange(idx.size)
+
+                def loo(j_of_pixel):
+                    """Each pixel's prediction of observation j from the others."""
+                    u2 = uu.copy()
+                    u2[j_of_pixel, cols] = False
+                    g2, ok2 = _lsq(yy, u2, scaled, 3)
+                    p = (scaled[j_of_pixel] * g2.T).sum(1)
+                    return np.where(ok2, p, np.nan)
+
+                bad = dev > ring_tol
+                pd = loo(dark)
+                is_shadow = bad & (yy[dark, cols] < shadow_ratio * np.nan_to_num(pd, nan=0.0))
+                pb = loo(bright)
+                is_glint = bad & ~is_shadow & (yy[bright, cols] > (1 + ring_tol) * np.nan_to_num(pb, nan=np.inf))
+                uu[dark[is_shadow], cols[is_shadow]] = False
+                uu[bright[is_glint], cols[is_glint]] = False
+                use[:, idx] = uu
+                sh[idx[is_shadow]] = dark[is_shadow]
+                gl[idx[is_glint]] = bright[is_glint]
+                ex[idx[is_glint]] = (yy[bright, cols] - pb)[is_glint]
+        g, ok = _lsq(y, use, scaled, min_obs)
+        rho = np.sqrt((g * g).sum(0))
+        ok &= (g[2] > 0.05 * rho) & (rho > 1e-4)
+        nrm = np.where(ok, g / np.maximum(rho, 1e-8), np.array([[0.0], [0.0], [1.0]], np.float32))
+        shade = np.maximum(scaled.astype(np.float32) @ nrm, 0.0)  # (K, N)
+        wgt = np.where(use, shade, 0.0)
+        denom = (wgt * shade).sum(0)
+        ok &= denom > 1e-3
+        col = (wgt[..., None] * rgb).sum(0) / np.maximum(denom, 1e-6)[:, None]
+        fit = np.where(use, y - rho * shade, 0.0)
+        res = np.sqrt((fit * fit).sum(0) / np.maximum(use.sum(0), 1)) / np.maximum(rho, 1e-3)
+        rows = r1 - r0
+        measured[r0:r1] = ok.reshape(rows, w)
+        albedo[r0:r1] = np.where(ok[:, None], np.clip(col, 0.0, 1.0), 0.0).reshape(rows, w, 3)
+        normal[r0:r1] = nrm.T.reshape(rows, w, 3)
+        used_n[r0:r1] = np.where(ok, use.sum(0), 0).reshape(rows, w).astype(np.uint8)
+        glint[r0:r1] = np.where(ok, gl, -1).reshape(rows, w)
+        shadow[r0:r1] = np.where(ok, sh, -1).reshape(rows, w)
+        excess[r0:r1] = np.where(ok & (gl >= 0), np.maximum(ex, 0.0), 0.0).reshape(rows, w)
+        residual[r0:r1] = np.where(ok, res, np.nan).reshape(rows, w)
+    return PhotometricResult(albedo, normal, measured, used_n, glint, shadow, excess, residual, k == 2, lights)
