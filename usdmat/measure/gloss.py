@@ -20,6 +20,9 @@ __all__ = ["GlossFit", "fit_gloss"]
 ROUGHNESS_GRID = tuple(np.round(np.arange(0.1, 1.0001, 0.05), 3))
 #: Fewer glint pixels than this share of the sample is no evidence of gloss.
 MIN_GLINT_FRACTION = 0.005
+#: The lobe must explain at least this share of the glint light (else the "glints" are something else: shadows
+#: misread, light through the sheet) for the fit to count as a measurement.
+MIN_REDUCTION = 0.5
 
 
 @dataclass(frozen=True)
@@ -31,7 +34,7 @@ class GlossFit:
     specular : float in [0, 1], weight of the GGX lobe (F0 = 0.04)
     roughness : float in [0, 1], perceptual roughness
     measured_fraction : float, share of the sample's pixels where a glint was seen
-    measured : bool, enough glints to trust the fit (``measured_fraction >= MIN_GLINT_FRACTION``)
+    measured : bool, enough glints, explained well enough by the lobe (`MIN_GLINT_FRACTION`, `MIN_REDUCTION`)
     misfit_reduction : float, share of the glint light the lobe explains (0: none, 1: all)
     """
 
@@ -88,4 +91,4 @@ def fit_gloss(result, region: np.ndarray, *, max_samples: int = 200_000, seed: i
     sse, s, r = best
     base = float((excess ** 2).sum())
     reduction = 1.0 - sse / base if base > 0 else 0.0
-    return GlossFit(s, r, fraction, fraction >= MIN_GLINT_FRACTION and s > 0, reduction)
+    return GlossFit(s, r, fraction, fraction >= MIN_GLINT_FRACTION and 0 < s < 1 and reduction >= MIN_REDUCTION, reduction)

@@ -9,7 +9,7 @@ import numpy as np
 
 from usdmat.errors import InputError
 
-__all__ = ["backing_colour", "highpass_log", "luminance", "resize_to", "signed_distance", "silhouette",
+__all__ = ["backing_colour", "chroma_highpass", "highpass_log", "luminance", "resize_to", "signed_distance", "silhouette",
            "texture_energy"]
 
 
@@ -147,3 +147,20 @@ def texture_energy(highpass: np.ndarray, sigma: float) -> np.ndarray:
     shading (a bump lit from the other side changes sign, not energy)."""
     cv2 = _cv2()
     return np.sqrt(cv2.GaussianBlur(highpass * highpass, (0, 0), sigma)).astype(np.float32)
+
+
+def chroma_highpass(image: np.ndarray, sigma: float) -> np.ndarray:
+    """High-passed log chromaticity, the stronger of log(R/G) and log(B/G): (H, W) float32.
+
+    Shading (and the lamp's fall-off) scales all three channels alike, so chromaticity is untouched by it; only the
+    sample's colour texture remains (grey samples have none, and then this is noise)."""
+    cv2 = _cv2()
+    img = np.asarray(image, np.float32) + np.float32(0.005)
+    best = None
+    for c in (0, 2):
+        x = np.log(img[..., c] / img[..., 1])
+        hp = np.clip(x - cv2.GaussianBlur(x, (0, 0), sigma), -1.0, 1.0).astype(np.float32)
+        v = float(np.var(hp))
+        if best is None or v > best[0]:
+            best = (v, hp)
+    return best[1]

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from usdmat.errors import InputError
-from usdmat.measure.proxy import _cv2, highpass_log, resize_to, signed_distance, silhouette, texture_energy
+from usdmat.measure.proxy import _cv2, chroma_highpass, highpass_log, resize_to, signed_distance, silhouette, texture_energy
 
 __all__ = ["Placement", "Registration", "register", "rescale_matrix", "warp_to_reference"]
 
@@ -25,6 +25,8 @@ FINE_SIDE = 1536
 MIN_SCORE = 0.25
 #: A mirrored candidate must beat the best unmirrored one by this much to be reported as a mirrored scan.
 MIRROR_MARGIN = 0.15
+#: Colour-texture correlation above which the colour refinement is tried.
+MIN_CHROMA_NCC = 0.1
 
 
 @dataclass(frozen=True, eq=False)
@@ -114,12 +116,14 @@ def _centroid(mask: np.ndarray) -> np.ndarray:
     return np.array([cols.mean(), rows.mean()])
 
 
-def _warp(image: np.ndarray, matrix: np.ndarray, shape, *, nearest: bool = False, border: float = 0.0) -> np.ndarray:
+def _warp(image: np.ndarray, matrix: np.ndarray, shape, *, nearest: bool = False, border: float = 0.0,
+          replicate: bool = False) -> np.ndarray:
     """``image`` (this scan's frame) resampled into scan 0's frame through ``matrix`` (scan 0 -> this scan)."""
     cv2 = _cv2()
     flags = (cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR) | cv2.WARP_INVERSE_MAP
+    mode = cv2.BORDER_REPLICATE if replicate else cv2.BORDER_CONSTANT
     return cv2.warpAffine(np.ascontiguousarray(image), np.asarray(matrix, np.float64), (shape[1], shape[0]),
-                          flags=flags, borderMode=cv2.BORDER_CONSTANT, borderValue=border)
+                          flags=flags, borderMode=mode, borderValue=border)
 
 
 def warp_to_reference(image: np.ndarray, placement: Placement, shape) -> tuple[np.ndarray, np.ndarray]:
@@ -170,8 +174,13 @@ def _ecc(template: np.ndarray, moving: np.ndarray, init: np.ndarray, mask=None, 
     moving image is first resampled through ``init`` and ECC fits the small residual motion from the identity."""
     cv2 = _cv2()
     criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, iterations, 1e-6)
-    m = None if mask is None else np.ascontiguousarray(mask, np.uint8)
-    pre = _warp(np.ascontiguousarray(moving, np.float32), init, template.shape)
+    # Pixels whose source lies outside the moving frame would read as a border value and pull the fit toward
+    # hiding them: they are replicated from the edge and masked out.
+    pre = _warp(np.ascontiguousarray(moving, np.float32), init, template.shape, replicate=True)
+    inside = _erode(_warp(np.ones(moving.shape, np.uint8), init, template.shape, nearest=True) > 0, 2)
+    if mask is not None:
+        inside &= mask.astype(bool)
+    m = inside.astype(np.uint8)
     eye = np.array([[1, 0, 0], [0, 1, 0]], np.float32)
     try:
         cc, warp = cv2.findTransformECC(np.ascontiguousarray(template, np.float32), pre, eye,
@@ -250,9 +259,13 @@ def _candidate(ref: _Level, mov: _Level, quarter: int, max_error_deg: float) -> 
     cv2 = _cv2()
     h, w = ref.shape
     centre = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
-    if ref.sdt is not None and mov.sdt is not None:
-        init = _rigid(90.0 * quarter, _centroid(ref.outline), _centroid(mov.outline))
-        warp, cc = _ecc(ref.sdt, mov.sdt, init, blur=5)
+    if ref.outline is not None and mov.outline is not None:
+        # coarse to fine on the outlines' distance transforms: a wide band to converge, a narrow one for precision
+        warp = _rigid(90.0 * quarter, _centroid(ref.outline), _centroid(mov.outline))
+        cc = float("nan")
+        for reach in (0.1, 0.03, 0.012):
+            r = max(2.0, reach * max(h, w))
+            warp, cc = _ecc(signed_distance(ref.outline, r), signed_distance(mov.outline, r), warp, iterations=150)
         return warp, cc
     window = cv2.createHanningWindow((w, h), cv2.CV_32F)
     best = None
@@ -365,12 +378,25 @@ def register(images, *, names=None, max_error_deg: float = 6.0) -> Registration:
         region = None
         if ref_f.outline is not None:
             region = _erode(ref_f.outline, max(2, int(round(0.01 * max(ref_f.shape)))))
-        refined, cc = _ecc(ref_f.fine_energy, mov_f.fine_energy, warp_f, mask=region)
-        if np.isfinite(cc) and abs(_angle(refined) - _angle(warp_f)) < 3.0:
-            ncc_r = _score(ref_f, mov_f, refined)[1]
-            if ncc_r > base:
-                warp_f, base = refined, ncc_r
-                method = "silhouette+texture" if method == "silhouette" else "texture"
+        if region is not None:
+            # colour texture is untouched by shading: refine on it when the sample has some
+            small_ref, small_mov = resize_to(images[0], fine), resize_to(images[k], fine)
+            trial = warp_f
+            for sigma, blur in ((4.0, 5), (1.5, 1)):
+                chroma_ref = chroma_highpass(small_ref, sigma)
+                chroma_mov = chroma_highpass(small_mov, sigma)
+                before = _ncc(chroma_ref, _warp(chroma_mov, trial, ref_f.shape), region)
+                if before < MIN_CHROMA_NCC:
+                    trial = None
+                    break
+                refined, cc = _ecc(chroma_ref, chroma_mov, trial, mask=region, iterations=150, blur=blur)
+                after = _ncc(chroma_ref, _warp(chroma_mov, refined, ref_f.shape), region)
+                if np.isfinite(cc) and after > before:
+                    trial = refined
+            if trial is not None and abs(_angle(trial) - _angle(warp_f)) < 1.5 \
+                    and float(np.abs(trial[:, 2] - warp_f[:, 2]).max()) < 0.03 * max(ref_f.shape):
+                warp_f = trial
+                method = "silhouette+colour"
         full = rescale_matrix(warp_f, fine, 1.0)
         residual = float("nan")
         if ref_f.outline is not None and mov_f.outline is not None:
