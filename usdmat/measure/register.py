@@ -167,7 +167,8 @@ def _compose(outer: np.ndarray, inner: np.ndarray) -> np.ndarray:
     return (a @ b)[:2]
 
 
-def _ecc(template: np.ndarray, moving: np.ndarray, init: np.ndarray, mask=None, iterations: int = 80, blur: int = 1):
+def _ecc(template: np.ndarray, moving: np.ndarray, init: np.ndarray, mask=None, iterations: int = 80, blur: int = 1,
+         translation_only: bool = False):
     """Rigid ECC from ``init``; (matrix, correlation), or (init, nan) when it does not converge.
 
     OpenCV's Euclidean ECC recovers its angle with an arcsine, so it only works for turns well under 90 degrees: the
@@ -184,7 +185,8 @@ def _ecc(template: np.ndarray, moving: np.ndarray, init: np.ndarray, mask=None, 
     eye = np.array([[1, 0, 0], [0, 1, 0]], np.float32)
     try:
         cc, warp = cv2.findTransformECC(np.ascontiguousarray(template, np.float32), pre, eye,
-                                        cv2.MOTION_EUCLIDEAN, criteria, m, blur)
+                                        cv2.MOTION_TRANSLATION if translation_only else cv2.MOTION_EUCLIDEAN,
+                                        criteria, m, blur)
     except cv2.error:
         return np.asarray(init, np.float32), float("nan")
     return _compose(init, warp).astype(np.float32), float(cc)
@@ -261,11 +263,17 @@ def _candidate(ref: _Level, mov: _Level, quarter: int, max_error_deg: float) -> 
     centre = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
     if ref.outline is not None and mov.outline is not None:
         # coarse to fine on the outlines' distance transforms: a wide band to converge, a narrow one for precision
-        warp = _rigid(90.0 * quarter, _centroid(ref.outline), _centroid(mov.outline))
-        cc = float("nan")
-        for reach in (0.1, 0.03, 0.012):
-            r = max(2.0, reach * max(h, w))
-            warp, cc = _ecc(signed_distance(ref.outline, r), signed_distance(mov.outline, r), warp, iterations=150)
+        init = _rigid(90.0 * quarter, _centroid(ref.outline), _centroid(mov.outline))
+        for translation_only in (False, True):
+            warp, cc = init, float("nan")
+            for reach in (0.1, 0.03, 0.012):
+                r = max(2.0, reach * max(h, w))
+                warp, cc = _ecc(signed_distance(ref.outline, r), signed_distance(mov.outline, r), warp,
+                                iterations=150, translation_only=translation_only)
+            # a roundish outline barely constrains the turn: if the fit wandered off, keep the quarter turn and fit
+            # the shift alone (the colour refinement can still correct the angle)
+            if abs((_angle(warp) - 90.0 * quarter + 180.0) % 360.0 - 180.0) <= max_error_deg + 2.0:
+                break
         return warp, cc
     window = cv2.createHanningWindow((w, h), cv2.CV_32F)
     best = None
