@@ -136,7 +136,8 @@ def _make_dirs(folder: Path) -> list[Path]:
     return created
 
 
-def convert(path_or_scan, out_dir, *, name=None, options=None, models_dir=None, progress=None, **option_values):
+def convert(path_or_scan, out_dir, *, name=None, options=None, models_dir=None, progress=None, turned=(),
+            black_backing=None, backlit=None, backlit_empty=None, measure=None, **option_values):
     """Convert one flatbed scan into a USD asset folder `out_dir/<name>/`.
 
     Parameters
@@ -160,6 +161,13 @@ def convert(path_or_scan, out_dir, *, name=None, options=None, models_dir=None, 
         overrides the file's metadata (required when the file records none); either must lie in
         `usdmat.imageio.PPI_RANGE`. See `usdmat.capture.illumination.decide_illumination` for "auto"
         illumination; diffuse scans skip delighting.
+    turned : sequence of paths
+        Up to three more scans of the sample, turned on the glass between scans: photometric stereo measures albedo
+        and normals (`usdmat.measure`); the single-scan estimate stays where they cannot.
+    black_backing, backlit, backlit_empty : path or None
+        Scan 0's placement over a black card, on a transparency unit, and the empty unit: measured opacity and
+        transmittance.
+    measure : usdmat.measure.MeasureOptions or None
 
     Returns
     -------
@@ -190,6 +198,7 @@ def convert(path_or_scan, out_dir, *, name=None, options=None, models_dir=None, 
     from usdmat.inference.registry import load_model
     from usdmat.inference.session import choose_providers, default_threads
     from usdmat.inference.svbsdf import estimate_svbsdf
+    from usdmat.measure import convert as measured_step
 
     started = time.time()
     timer = StageTimer(progress)
@@ -204,6 +213,10 @@ def convert(path_or_scan, out_dir, *, name=None, options=None, models_dir=None, 
     name = check_asset_name(str(name) if name is not None else default_name(source))
     out_dir = Path(out_dir).expanduser().resolve()
     _check_target(out_dir, name)
+    measuring = measured_step.wanted(turned, black_backing, backlit)
+    if measuring or backlit_empty is not None:
+        measured_step.check_headers(None if isinstance(path_or_scan, Scan) else source, tuple(turned),
+                                    black=black_backing, backlit=backlit, backlit_empty=backlit_empty, ppi=ppi)
     threads = int(opts.threads) if opts.threads is not None else default_threads()
     models: dict = {}
     infos: dict = {}
@@ -254,6 +267,7 @@ def convert(path_or_scan, out_dir, *, name=None, options=None, models_dir=None, 
         delit = DelitScan.from_scan(scan, reason=f"diffuse scan ({decision.reason}): delighting skipped")
     scan_record = {"source": source, "shape": list(scan.shape), "ppi": scan.ppi, "device": scan.device,
                    "metadata": dict(scan.metadata)}
+    scan0 = scan if measuring else None
     del scan  # a 22 MP scan is 270 MB; the caller's own Scan (if any) is untouched
 
     svbsdf_meta = {"models": {k: v["version"] for k, v in models.items()}}
@@ -270,6 +284,14 @@ def convert(path_or_scan, out_dir, *, name=None, options=None, models_dir=None, 
     map_sources = map_provenance(calibration, delighted=directional)
     delit_details = dict(delit.details)
     del delit
+    measure_record = None
+    if measuring:
+        with timer.stage("measure"):
+            svbsdf, measured_maps, measure_record = measured_step.measured_svbsdf(
+                scan0, svbsdf, turned=tuple(turned), black=black_backing, backlit=backlit,
+                backlit_empty=backlit_empty, ppi=ppi, options=measure, progress=progress)
+        del scan0
+        map_sources.update(measured_maps)
 
     extra = {
         "stages": timer.stages + ["export"],
@@ -280,6 +302,7 @@ def convert(path_or_scan, out_dir, *, name=None, options=None, models_dir=None, 
         "svbsdf": {k: v for k, v in svbsdf.metadata.items() if k != "timings"},
         "maps": map_sources,
         "scan": scan_record,
+        **({"measure": measure_record} if measure_record is not None else {}),
         "runtime": {"threads": threads, "providers": choose_providers(), "tile": opts.tile,
                     "coarse": bool(opts.coarse)},
     }

@@ -17,12 +17,28 @@ HELP = "convert one flatbed scan into a USD asset (delight, estimate the SVBSDF,
 EXAMPLE = """\
 usdmat convert examples/scans/denim_directional.png -o out/
 usdmat convert scan.tif -o out/ --name denim --ppi 1200 --illumination directional --geometry cloth
-usdmat convert scan.tif -o out/ --json --quiet > report.json"""
+usdmat convert scan.tif -o out/ --json --quiet > report.json
+usdmat convert s0.tif s90.tif s180.tif s270.tif -o out/ --name leaf      # turned set: measured albedo + normals
+usdmat convert s0.tif -o out/ --black-backing s0_black.tif               # measured opacity + transmittance
+usdmat convert s0.tif -o out/ --backlit lit.tif --backlit-empty empty.tif"""
 OPTIONS = ("ppi", "illumination", "profile", "shading", "geometry", "max_texture", "exr", "threads", "coarse")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scan", metavar="SCAN", help="scan file: TIFF, PNG, JPEG or EXR")
+    parser.add_argument("turned", metavar="TURNED", nargs="*",
+                        help="up to three more scans of the same sample, turned on the glass between scans (a half "
+                             "turn for two scans, quarter turns for three or four, either way): photometric stereo")
+    parser.add_argument("--black-backing", metavar="FILE",
+                        help="the first scan's placement scanned again over a black card instead of the white lid")
+    parser.add_argument("--backlit", metavar="FILE", help="the first scan's placement scanned on a transparency unit")
+    parser.add_argument("--backlit-empty", metavar="FILE", help="the transparency unit scanned empty")
+    parser.add_argument("--lamp-incidence", type=positive_float, metavar="DEG",
+                        help="measured sets: the lamp's angle from the glass normal (default: from the scanner "
+                             "profile's sensor type)")
+    parser.add_argument("--lamp-side", choices=("top", "bottom", "left", "right"),
+                        help="measured sets: which side of the first scan the lamp lights it from (default: from "
+                             "the sample's rim shadow)")
     parser.add_argument("-o", "--out", required=True, metavar="OUT", help="output folder; the asset goes to OUT/NAME/")
     parser.add_argument("--name", help="asset name (default: from the scan's file name)")
     add_option_arguments(parser, OPTIONS)
@@ -103,10 +119,14 @@ def _summary(console, report) -> None:
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
+    from usdmat.measure import MeasureOptions
     from usdmat.pipeline import convert
 
     err_console = Console(stderr=True)
     options = {"name": args.name, "options": options_from_args(args, OPTIONS), "models_dir": args.models}
+    options.update(turned=tuple(args.turned), black_backing=args.black_backing, backlit=args.backlit,
+                   backlit_empty=args.backlit_empty,
+                   measure=MeasureOptions(lamp_incidence_deg=args.lamp_incidence, lamp_side=args.lamp_side))
     if args.quiet:
         report = convert(args.scan, args.out, **options)
     else:

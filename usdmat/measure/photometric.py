@@ -94,6 +94,16 @@ def _lsq(y: np.ndarray, use: np.ndarray, lights: np.ndarray, min_obs: int) -> tu
     return g, ok
 
 
+def _leave_one_out(y: np.ndarray, use: np.ndarray, lights: np.ndarray, left_out: np.ndarray) -> np.ndarray:
+    """Each pixel's prediction of its observation ``left_out[pixel]`` from its other observations, (N,) (nan: too
+    few others)."""
+    cols = np.arange(y.shape[1])
+    others = use.copy()
+    others[left_out, cols] = False
+    g, ok = _lsq(y, others, lights, 3)
+    return np.where(ok, (lights[left_out] * g.T).sum(1), np.nan)
+
+
 def solve(images, valid, lights: np.ndarray, *, ring_tol: float = 0.06, shadow_ratio: float = 0.6,
           saturation: float = 0.98, band_rows: int = 256) -> PhotometricResult:
     """Fit albedo and normals to registered scans.
@@ -161,18 +171,10 @@ def solve(images, valid, lights: np.ndarray, *, ring_tol: float = 0.06, shadow_r
                 bright = np.argmax(np.where(uu, yy, -np.inf), axis=0)
                 cols = np.arange(idx.size)
 
-                def loo(j_of_pixel):
-                    """Each pixel's prediction of observation j from the others."""
-                    u2 = uu.copy()
-                    u2[j_of_pixel, cols] = False
-                    g2, ok2 = _lsq(yy, u2, scaled, 3)
-                    p = (scaled[j_of_pixel] * g2.T).sum(1)
-                    return np.where(ok2, p, np.nan)
-
                 bad = dev > ring_tol
-                pd = loo(dark)
+                pd = _leave_one_out(yy, uu, scaled, dark)
                 is_shadow = bad & (yy[dark, cols] < shadow_ratio * np.nan_to_num(pd, nan=0.0))
-                pb = loo(bright)
+                pb = _leave_one_out(yy, uu, scaled, bright)
                 is_glint = bad & ~is_shadow & (yy[bright, cols] > (1 + ring_tol) * np.nan_to_num(pb, nan=np.inf))
                 uu[dark[is_shadow], cols[is_shadow]] = False
                 uu[bright[is_glint], cols[is_glint]] = False

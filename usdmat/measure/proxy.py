@@ -33,14 +33,14 @@ def resize_to(image: np.ndarray, scale: float) -> np.ndarray:
         return np.asarray(image, np.float32)
     cv2 = _cv2()
     h, w = image.shape[:2]
-    size = (max(int(round(w * scale)), 8), max(int(round(h * scale)), 8))
+    size = (max(round(w * scale), 8), max(round(h * scale), 8))
     return cv2.resize(np.ascontiguousarray(image, np.float32), size, interpolation=cv2.INTER_AREA)
 
 
 def _border(image: np.ndarray) -> np.ndarray:
     """Pixels of a band 2 % of the short side wide along the frame's edge, (N, C)."""
     h, w = image.shape[:2]
-    b = max(2, int(round(0.02 * min(h, w))))
+    b = max(2, round(0.02 * min(h, w)))
     img = image.reshape(h, w, -1)
     return np.concatenate([img[:b].reshape(-1, img.shape[2]), img[-b:].reshape(-1, img.shape[2]),
                            img[b:-b, :b].reshape(-1, img.shape[2]), img[b:-b, -b:].reshape(-1, img.shape[2])])

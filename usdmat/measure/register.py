@@ -15,7 +15,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from usdmat.errors import InputError
-from usdmat.measure.proxy import _cv2, chroma_highpass, highpass_log, resize_to, signed_distance, silhouette, texture_energy
+from usdmat.measure.proxy import (
+    _cv2,
+    chroma_highpass,
+    highpass_log,
+    resize_to,
+    signed_distance,
+    silhouette,
+    texture_energy,
+)
 
 __all__ = ["Placement", "Registration", "register", "rescale_matrix", "warp_to_reference"]
 
@@ -230,7 +238,7 @@ def _score(ref: _Level, mov: _Level, matrix: np.ndarray) -> tuple[float, float, 
     """(texture + energy correlation, texture correlation, outline IoU) of a candidate placement."""
     shape = ref.shape
     valid = _warp(np.ones(mov.shape, np.uint8), matrix, shape, nearest=True) > 0
-    margin = max(2, int(round(0.01 * max(shape))))
+    margin = max(2, round(0.01 * max(shape)))
     if ref.outline is not None and mov.outline is not None:
         warped_outline = _warp(mov.outline.astype(np.uint8), matrix, shape, nearest=True) > 0
         union = (ref.outline | warped_outline).sum()
@@ -367,7 +375,7 @@ def register(images, *, names=None, max_error_deg: float = 6.0) -> Registration:
             row.append(cands)
         table.append(row)
     straight, score_s = _assign(table, False)
-    flipped, score_f = _assign(table, True)
+    _, score_f = _assign(table, True)
     if score_f > score_s + MIRROR_MARGIN * len(table):
         raise InputError(f"{names[1]}..{names[-1]} look mirrored relative to {names[0]} (match {score_f:.2f} flipped, "
                          f"{score_s:.2f} as laid): scan every turn face down on the glass, and do not flip scans in "
@@ -385,7 +393,7 @@ def register(images, *, names=None, max_error_deg: float = 6.0) -> Registration:
         base = _score(ref_f, mov_f, warp_f)[1]
         region = None
         if ref_f.outline is not None:
-            region = _erode(ref_f.outline, max(2, int(round(0.01 * max(ref_f.shape)))))
+            region = _erode(ref_f.outline, max(2, round(0.01 * max(ref_f.shape))))
         if region is not None:
             # colour texture is untouched by shading: refine on it when the sample has some
             small_ref, small_mov = resize_to(images[0], fine), resize_to(images[k], fine)

@@ -26,7 +26,7 @@ from usdmat.synth.render import check_size, resolve_families
 from usdmat.synth.scanner import Backing, draw_directional, render_cf
 from usdmat.synth.sensor import apply_sensor, draw_sensor
 
-__all__ = ["TURNS", "TurnedSet", "render_turned_set", "turn_matrix", "warp_material"]
+__all__ = ["TURNS", "TurnedSet", "render_turned_set", "turn_matrix", "warp_material", "write_turned_set"]
 
 #: Quarter turns of the scans of a set with 2, 3 or 4 scans (a half turn for two, quarter turns otherwise).
 TURNS = {2: (0, 2), 3: (0, 1, 2), 4: (0, 1, 2, 3)}
@@ -173,7 +173,7 @@ def render_turned_set(seed: int, size: int = 256, *, turns: int = 4, families=No
     cfg = config or SynthConfig()
     names = resolve_families(families, pool_split)
     streams = [np.random.default_rng(s) for s in np.random.SeedSequence(int(seed)).spawn(6)]
-    rng_mat, rng_scan, rng_place, rng_sensor, rng_noise, rng_backlit = streams
+    rng_mat, rng_scan, rng_place, rng_sensor, _rng_unused, rng_backlit = streams
     ppi_value = float(ppi) if ppi is not None else log_uniform(rng_scan, cfg.sensor.ppi_range)
     pool = get_pool(pool_split, cfg.pool) if pool_split is not None else None
     mat = make_material(rng_mat, (size, size), ppi_value, families=names, pool=pool, config=cfg)
@@ -240,3 +240,41 @@ def render_turned_set(seed: int, size: int = 256, *, turns: int = 4, families=No
     return TurnedSet(scans=tuple(scans), truth=truth, height=height, matrices=tuple(matrices),
                      angles_deg=tuple(angles), black=black_scan, backlit=lit, backlit_empty=empty, ppi=ppi_value,
                      params=params)
+
+
+def write_turned_set(folder, turned_set: TurnedSet) -> dict:
+    """Write a set as a user would have it (16-bit sRGB TIFFs with their PPI) plus its truth; returns params.json.
+
+    ``folder/scan_0.tif`` ... ``scan_{K-1}.tif``, ``black.tif``, ``backlit.tif``, ``backlit_empty.tif`` (when
+    rendered), ``truth/`` with the maps in scan 0's frame (as `usdmat.synth.dataset.write_sample` writes them:
+    albedo linear, normal n * 0.5 + 0.5, opacity 8-bit, height normalised with its range in params.json).
+    """
+    import json
+    from pathlib import Path
+
+    from usdmat.imageio import write_png, write_tiff
+
+    folder = Path(folder)
+    (folder / "truth").mkdir(parents=True, exist_ok=True)
+    files = {}
+    for i, scan in enumerate(turned_set.scans):
+        files[f"scan_{i}"] = f"scan_{i}.tif"
+        write_tiff(folder / files[f"scan_{i}"], scan, bits=16, ppi=turned_set.ppi)
+    for key in ("black", "backlit", "backlit_empty"):
+        image = getattr(turned_set, key)
+        if image is not None:
+            files[key] = f"{key}.tif"
+            write_tiff(folder / files[key], image, bits=16, ppi=turned_set.ppi)
+    m = turned_set.truth
+    h = turned_set.height
+    h_min, h_max = float(h.min()), float(h.max())
+    span = h_max - h_min
+    maps = {"albedo": (m.albedo, 16), "normal": (m.normal * 0.5 + 0.5, 16), "roughness": (m.roughness, 16),
+            "specular": (m.specular, 16), "transmittance": (m.transmittance, 16),
+            "opacity": (m.opacity.astype(np.float32), 8),
+            "height": ((h - h_min) / span if span > 0 else np.zeros_like(h), 16)}
+    for key, (arr, bits) in maps.items():
+        write_png(folder / "truth" / f"{key}.png", arr, bits=bits)
+    params = dict(turned_set.params, files=files, height_range_m=[h_min, h_max])
+    (folder / "params.json").write_text(json.dumps(params, indent=1, sort_keys=True) + "\n", encoding="utf-8")
+    return params

@@ -1,0 +1,274 @@
+"""`measure_set`: a `ScanSet` to an `Svbsdf` whose maps are measured where the scans allow, and a record of which
+are measured, estimated (a single-scan network) or default, per map and as a per-pixel share.
+
+Order: register the turned scans into scan 0's frame; find the lamp; resample every scan into that frame; measure
+opacity and transmittance from the backings (and take the lid's light out of the white-lid scans); solve photometric
+stereo; fill pixels it could not measure from the single-scan estimate (or, without one, scan 0 itself with a flat
+normal); fit gloss from the glints; integrate the normals into a height field.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from usdmat.errors import InputError
+from usdmat.material import Svbsdf
+
+__all__ = ["MeasureOptions", "Measurement", "measure_set"]
+
+
+@dataclass(frozen=True)
+class MeasureOptions:
+    """Choices of a measured conversion (the defaults are what the benchmark ran).
+
+    Parameters
+    ----------
+    lamp_incidence_deg : float or None, the lamp's angle from the glass normal (None: from the scanner profile's
+        sensor type, see `usdmat.measure.lamp`)
+    lamp_side : {"top", "bottom", "left", "right"} or None (None: fitted from the sample's rim shadow)
+    max_turn_error_deg : how far from a quarter turn a scan may have been laid
+    ring_tol : disagreement of four observations above which one is rejected as shadow or glint
+    shadow_ratio : a darkest observation under this share of its predicted light is a shadow
+    lid_spread_px : spread of the lid light that crosses the sheet twice (two backings)
+    """
+
+    lamp_incidence_deg: float | None = None
+    lamp_side: str | None = None
+    max_turn_error_deg: float = 6.0
+    ring_tol: float = 0.06
+    shadow_ratio: float = 0.6
+    lid_spread_px: float = 3.0
+
+    def __post_init__(self) -> None:
+        from usdmat.measure.lamp import SIDES
+
+        if self.lamp_incidence_deg is not None and not 0 < float(self.lamp_incidence_deg) < 85:
+            raise InputError(f"lamp incidence must be between 0 and 85 degrees, got {self.lamp_incidence_deg!r}")
+        if self.lamp_side is not None and self.lamp_side not in SIDES:
+            raise InputError(f"lamp side must be one of {', '.join(SIDES)}, got {self.lamp_side!r}")
+        if not 0 <= self.max_turn_error_deg <= 30:
+            raise InputError(f"max_turn_error_deg must lie in [0, 30], got {self.max_turn_error_deg!r}")
+        if not 0 < self.ring_tol < 1 or not 0 < self.shadow_ratio < 1 or self.lid_spread_px < 0:
+            raise InputError("ring_tol and shadow_ratio must lie in (0, 1) and lid_spread_px must be >= 0")
+
+
+@dataclass(frozen=True, eq=False)
+class Measurement:
+    """A measured material and where each of its maps came from.
+
+    Attributes
+    ----------
+    svbsdf : Svbsdf, scan 0's frame, size and PPI
+    height : (H, W) float32, metres (0 at the glass, negative above it), integrated from the normals
+    measured : (H, W) bool, pixels whose albedo and normal the photometric fit measured
+    report : dict, JSON-ready: per-map provenance, registration, lamp, photometric fit, gloss, backings
+    """
+
+    svbsdf: Svbsdf
+    height: np.ndarray
+    measured: np.ndarray
+    report: dict = field(default_factory=dict)
+
+
+def _map_record(source: str, confidence: float, reason: str, **more) -> dict:
+    """One ``extra.maps`` entry (report.schema.json): source, confidence (the measured share for a measured map)."""
+    return {"source": source, "confidence": round(float(np.clip(confidence, 0.0, 1.0)), 5), "reason": reason, **more}
+
+
+def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=None, progress=None) -> Measurement:
+    """Solve a scan set into an `Svbsdf`.
+
+    Parameters
+    ----------
+    scan_set : ScanSet
+    options : MeasureOptions or None
+    estimate : callable(Scan) -> Svbsdf, or None: the single-scan estimate of scan 0 (the networks), used for the
+        pixels and maps the scans do not measure; called only when needed. None: scan 0 itself as albedo, a flat
+        normal and the documented default maps.
+    progress : callable(stage, done, total) or None; stages "register", "photometric"
+
+    Returns
+    -------
+    Measurement
+
+    Raises
+    ------
+    InputError
+        A set whose scans do not match each other (see `register` and `ScanSet`).
+    """
+    from usdmat.measure.backing import backlit, transmittance_from, two_backings
+    from usdmat.measure.gloss import fit_gloss
+    from usdmat.measure.height import integrate_normals
+    from usdmat.measure.lamp import lamp_directions, resolve_lamp
+    from usdmat.measure.photometric import solve
+    from usdmat.measure.register import Placement, Registration, register, warp_to_reference
+
+    opts = options or MeasureOptions()
+
+    def notify(stage, done):
+        if progress is not None:
+            progress(stage, done, 1)
+
+    turned = scan_set.turned
+    ref = turned[0]
+    shape = ref.shape
+    names = [scan_set.label(i) for i in range(len(turned))]
+    notify("register", 0)
+    if len(turned) > 1:
+        reg = register([s.image for s in turned], names=names, max_error_deg=opts.max_turn_error_deg)
+    else:
+        from usdmat.measure.proxy import silhouette
+
+        eye = np.array([[1.0, 0, 0], [0, 1.0, 0]])
+        reg = Registration((Placement(0, eye, 0, 0.0, (0.0, 0.0), 0.0, 1.0, float("nan"), float("nan"),
+                                      "identity"),), silhouette(ref.image), tuple(shape))
+    notify("register", 1)
+    lamp = resolve_lamp(incidence_deg=opts.lamp_incidence_deg, side=opts.lamp_side, device=ref.device,
+                        image=ref.image, outline=reg.outline)
+    images, valid = [], []
+    for scan, placement in zip(turned, reg.placements):
+        if placement.index == 0:
+            images.append(np.array(scan.image, np.float32))
+            valid.append(np.ones(shape, bool))
+        else:
+            im, v = warp_to_reference(scan.image, placement, shape)
+            images.append(im)
+            valid.append(v)
+
+    backing = None
+    transmission = None
+    if scan_set.black is not None:
+        backing = two_backings(ref.image, scan_set.black.image, lid_spread_px=opts.lid_spread_px,
+                               names=(names[0], "the black-backing scan"))
+        # the lid's light seen through the sheet is fixed to the sample: take it out of every white-lid scan
+        for im, v in zip(images, valid):
+            im -= np.where(v[..., None], backing.lid_light, 0.0)
+            np.maximum(im, 0.0, out=im)
+    if scan_set.backlit is not None:
+        transmission = backlit(scan_set.backlit.image,
+                               None if scan_set.backlit_empty is None else scan_set.backlit_empty.image)
+    holes_from = backing if backing is not None else transmission
+    if holes_from is not None:
+        region = holes_from.opacity.copy()
+        if reg.outline is not None:
+            region &= reg.outline
+        opacity_record = _map_record("measured", 1.0, f"holes and outline measured ({holes_from.method})")
+    elif reg.outline is not None:
+        region = reg.outline.copy()
+        opacity_record = _map_record("measured", 1.0, "the sample's outline against the lid (holes inside it are "
+                                                      "measured only with a black backing or a backlit scan)")
+    else:
+        region = np.ones(shape, bool)
+        opacity_record = _map_record("default", 0.0, "no outline found and no backing scans: opaque")
+
+    single = None
+
+    def single_scan():
+        nonlocal single
+        if single is None and estimate is not None:
+            single = estimate(ref)
+        return single
+
+    notify("photometric", 0)
+    if len(turned) > 1:
+        lights = lamp_directions(lamp, [p.matrix for p in reg.placements])
+        ps = solve(images, valid, lights, ring_tol=opts.ring_tol, shadow_ratio=opts.shadow_ratio)
+        measured = ps.measured & region
+        albedo = ps.albedo.copy()
+        normal = ps.normal.copy()
+        photometric = ps.summary(region)
+        gloss = fit_gloss(ps, region)
+    else:
+        ps = None
+        measured = np.zeros(shape, bool)
+        albedo = np.array(images[0], np.float32)
+        normal = np.zeros(shape + (3,), np.float32)
+        normal[..., 2] = 1.0
+        photometric = None
+        gloss = None
+    notify("photometric", 1)
+    del images, valid
+
+    fill = region & ~measured
+    fallback = "none needed"
+    est = None
+    if fill.any() or gloss is None or not gloss.measured:
+        est = single_scan()
+    if fill.any():
+        if est is not None:
+            albedo[fill] = est.albedo[fill]
+            normal[fill] = est.normal[fill]
+            fallback = "single-scan estimate (networks)"
+        else:
+            albedo[fill] = np.clip(ref.image[fill], 0.0, 1.0)
+            normal[fill] = (0.0, 0.0, 1.0)
+            fallback = "scan 0 itself with a flat normal"
+    normal[~region] = (0.0, 0.0, 1.0)
+    normal[..., 2] = np.maximum(normal[..., 2], 0.0)
+    normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-6)
+    albedo = np.clip(albedo, 0.0, 1.0)
+    share = float(measured.sum()) / max(int(region.sum()), 1)
+    if share > 0:
+        why = f"photometric stereo over {len(turned)} turned scans; the other {1 - share:.1%} of the sample: {fallback}"
+        maps = {"albedo": _map_record("measured", share, why),
+                "normal": _map_record("measured", share, why + ("; two scans measure the tilt along the lamp's "
+                                                                "axis only" if ps is not None and ps.partial else ""))}
+    else:
+        src = "estimated" if est is not None else "default"
+        maps = {"albedo": _map_record(src, 0.0, "one scan: nothing measured" if est is not None
+                                      else "scan 0 itself"),
+                "normal": _map_record(src, 0.0, "one scan: nothing measured" if est is not None else "flat")}
+
+    if gloss is not None and gloss.measured:
+        roughness = np.full(shape, gloss.roughness, np.float32)
+        specular = np.full(shape, gloss.specular, np.float32)
+        why = f"one value for the sample, fitted to glints seen on {gloss.measured_fraction:.1%} of it"
+        maps["roughness"] = _map_record("measured", gloss.measured_fraction, why, constant=gloss.roughness)
+        maps["specular"] = _map_record("measured", gloss.measured_fraction, why, constant=gloss.specular)
+    else:
+        why = ("no glints" if gloss is None or gloss.measured_fraction == 0 else
+               "the glints are not explained by a specular lobe") + ": "
+        if est is not None:
+            roughness, specular = np.array(est.roughness), np.array(est.specular)
+            maps["roughness"] = _map_record("estimated", 0.0, why + "single-scan estimate kept")
+            maps["specular"] = _map_record("estimated", 0.0, why + "single-scan estimate kept")
+        else:
+            roughness = np.full(shape, 0.8, np.float32)
+            specular = np.zeros(shape, np.float32)
+            maps["roughness"] = _map_record("default", 0.0, why + "default", constant=0.8)
+            maps["specular"] = _map_record("default", 0.0, why + "default", constant=0.0)
+
+    if transmission is not None or backing is not None:
+        src = transmission if transmission is not None else backing
+        transmittance = transmittance_from(src.transmitted, albedo, region)
+        maps["transmittance"] = _map_record("measured", 1.0, f"light crossing the sheet ({src.method})")
+    elif est is not None:
+        transmittance = np.where(region, est.transmittance, 0.0).astype(np.float32)
+        maps["transmittance"] = _map_record("estimated", 0.0, "no black backing or backlit scan: single-scan "
+                                                              "estimate kept")
+    else:
+        transmittance = np.zeros(shape, np.float32)
+        maps["transmittance"] = _map_record("default", 0.0, "no black backing or backlit scan", constant=0.0)
+    maps["opacity"] = opacity_record
+
+    height = integrate_normals(normal, ref.texel_size, region=region)
+    maps["height"] = _map_record("measured" if share > 0 else "default", share,
+                                 "integrated from the normals (Frankot-Chellappa)")
+    report = {
+        "kind": "measured",
+        "set": scan_set.to_dict(),
+        "registration": reg.to_dict(),
+        "lamp": lamp.to_dict(),
+        "photometric": photometric,
+        "gloss": None if gloss is None else gloss.to_dict(),
+        "backing": None if backing is None else backing.to_dict(),
+        "backlit": None if transmission is None else transmission.to_dict(),
+        "maps": maps,
+        "options": {k: getattr(opts, k) for k in opts.__dataclass_fields__},
+    }
+    svbsdf = Svbsdf(albedo=albedo, normal=normal.astype(np.float32), roughness=roughness, specular=specular,
+                    transmittance=transmittance, opacity=region, texel_size=ref.texel_size,
+                    metadata={"measured": {k: v["source"] for k, v in maps.items()}})
+    return Measurement(svbsdf, height, measured, report)
