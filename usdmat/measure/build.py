@@ -38,7 +38,7 @@ class MeasureOptions:
     lamp_side: str | None = None
     max_turn_error_deg: float = 6.0
     ring_tol: float = 0.06
-    shadow_ratio: float = 0.6
+    shadow_ratio: float = 0.35
     lid_spread_px: float = 3.0
 
     def __post_init__(self) -> None:

@@ -104,7 +104,7 @@ def _leave_one_out(y: np.ndarray, use: np.ndarray, lights: np.ndarray, left_out:
     return np.where(ok, (lights[left_out] * g.T).sum(1), np.nan)
 
 
-def solve(images, valid, lights: np.ndarray, *, ring_tol: float = 0.06, shadow_ratio: float = 0.6,
+def solve(images, valid, lights: np.ndarray, *, ring_tol: float = 0.06, shadow_ratio: float = 0.35,
           saturation: float = 0.98, band_rows: int = 256) -> PhotometricResult:
     """Fit albedo and normals to registered scans.
 

@@ -10,7 +10,7 @@ correlation of the texture instead of the outlines' centroids.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -33,6 +33,8 @@ FINE_SIDE = 1536
 MIN_SCORE = 0.25
 #: A mirrored candidate must beat the best unmirrored one by this much to be reported as a mirrored scan.
 MIRROR_MARGIN = 0.15
+#: Outlines of one sample overlap by more than this once registered (a different sample's rarely do).
+MIN_OUTLINE_IOU = 0.9
 #: Colour-texture correlation above which the colour refinement is tried.
 MIN_CHROMA_NCC = 0.1
 
@@ -207,10 +209,17 @@ class _Level:
     scale: float
     shape: tuple
     outline: np.ndarray | None
-    sdt: np.ndarray | None
     hp: np.ndarray
     energy: np.ndarray
     fine_energy: np.ndarray
+    sdt_cache: dict = field(default_factory=dict)
+
+    def sdt(self, reach: float) -> np.ndarray:
+        """The outline's signed distance transform clipped to ``reach`` px (cached)."""
+        key = round(reach, 3)
+        if key not in self.sdt_cache:
+            self.sdt_cache[key] = signed_distance(self.outline, reach)
+        return self.sdt_cache[key]
 
 
 def _level(image: np.ndarray, scale: float, outline_full: np.ndarray | None = None, *, sigma: float = 2.0) -> _Level:
@@ -220,8 +229,7 @@ def _level(image: np.ndarray, scale: float, outline_full: np.ndarray | None = No
     else:
         outline = silhouette(small)
     hp = highpass_log(small, sigma)
-    reach = max(4.0, 0.02 * max(small.shape[:2]))
-    return _Level(scale, small.shape[:2], outline, None if outline is None else signed_distance(outline, reach),
+    return _Level(scale, small.shape[:2], outline,
                   hp, texture_energy(hp, 1.5 * sigma), texture_energy(highpass_log(small, 1.0), 1.5))
 
 
@@ -230,7 +238,7 @@ def _flipped(level: _Level) -> _Level:
     def flip(a):
         return None if a is None else np.ascontiguousarray(a[:, ::-1])
 
-    return _Level(level.scale, level.shape, flip(level.outline), flip(level.sdt), flip(level.hp), flip(level.energy),
+    return _Level(level.scale, level.shape, flip(level.outline), flip(level.hp), flip(level.energy),
                   flip(level.fine_energy))
 
 
@@ -276,7 +284,7 @@ def _candidate(ref: _Level, mov: _Level, quarter: int, max_error_deg: float) -> 
             warp, cc = init, float("nan")
             for reach in (0.1, 0.03, 0.012):
                 r = max(2.0, reach * max(h, w))
-                warp, cc = _ecc(signed_distance(ref.outline, r), signed_distance(mov.outline, r), warp,
+                warp, cc = _ecc(ref.sdt(r), mov.sdt(r), warp,
                                 iterations=150, translation_only=translation_only)
             # a roundish outline barely constrains the turn: if the fit wandered off, keep the quarter turn and fit
             # the shift alone (the colour refinement can still correct the angle)
@@ -370,18 +378,33 @@ def register(images, *, names=None, max_error_deg: float = 6.0) -> Registration:
             for q in range(4):
                 warp, _ = _candidate(ref_c, mov, q, max_error_deg)
                 off = (_angle(warp) - 90.0 * q + 180.0) % 360.0 - 180.0
-                score = _score(ref_c, mov, warp)[0] if abs(off) <= max_error_deg + 2.0 else -np.inf
-                cands.append((score, warp))
+                score, _, iou = _score(ref_c, mov, warp)
+                if abs(off) > max_error_deg + 2.0:
+                    score = -np.inf
+                cands.append((score, warp, iou))
             row.append(cands)
         table.append(row)
     straight, score_s = _assign(table, False)
-    _, score_f = _assign(table, True)
-    if score_f > score_s + MIRROR_MARGIN * len(table):
-        raise InputError(f"{names[1]}..{names[-1]} look mirrored relative to {names[0]} (match {score_f:.2f} flipped, "
+    flipped, score_f = _assign(table, True)
+
+    def outline_fit(turns, m):
+        return min((table[k][m][q][2] for k, q in enumerate(turns)), default=1.0)
+
+    fit_s, fit_f = outline_fit(straight, 0), outline_fit(flipped, 1)
+    if np.isfinite(fit_s) and max(fit_s, fit_f) < MIN_OUTLINE_IOU:
+        k = min(range(len(table)), key=lambda i: max(table[i][0][straight[i]][2], table[i][1][flipped[i]][2]))
+        raise InputError(f"{names[k + 1]} does not match {names[0]}: their outlines overlap by "
+                         f"{max(table[k][0][straight[k]][2], table[k][1][flipped[k]][2]):.0%} at best, turned or "
+                         "flipped. Is it the same sample?")
+    mirrored = (score_f > score_s + MIRROR_MARGIN * len(table)) if not np.isfinite(fit_s) else \
+        (fit_s < MIN_OUTLINE_IOU <= fit_f or (fit_f >= MIN_OUTLINE_IOU and score_f > score_s + MIRROR_MARGIN * len(table)))
+    if mirrored:
+        which = names[1] if len(names) == 2 else f"{names[1]}..{names[-1]}"
+        raise InputError(f"{which} look mirrored relative to {names[0]} (match {score_f:.2f} flipped, "
                          f"{score_s:.2f} as laid): scan every turn face down on the glass, and do not flip scans in "
                          "software")
     for k, (mov_c, q) in enumerate(zip(levels, straight), start=1):
-        score, warp_c = table[k - 1][0][q]
+        score, warp_c, _ = table[k - 1][0][q]
         others = [table[k - 1][0][j][0] for j in range(4) if j != q]
         runner = max(others)
         if not np.isfinite(score) or score < MIN_SCORE:

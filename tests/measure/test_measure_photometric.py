@@ -1,0 +1,94 @@
+"""Photometric stereo on exactly rendered Lambertian observations, with glints and shadows injected."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from usdmat.measure.height import integrate_normals
+from usdmat.measure.lamp import Lamp, lamp_directions, resolve_lamp
+from usdmat.measure.photometric import solve
+from usdmat.synth.materials import normals_from_height
+from usdmat.synth.turned import turn_matrix
+
+
+def _scene(turns=(0, 90, 180, 270), incidence=40.0, size=48):
+    yy, xx = np.mgrid[0:size, 0:size].astype(np.float32)
+    height = (-2e-4 * (1.2 + np.sin(xx / 5.0) * np.cos(yy / 7.0))).astype(np.float32)
+    normal = normals_from_height(height, 1e-4)
+    albedo = np.stack([0.2 + 0.5 * (xx / size), 0.4 + 0.2 * (yy / size), np.full_like(xx, 0.3)], -1)
+    lamp = Lamp(incidence, 90.0, "test", "test")
+    lights = lamp_directions(lamp, [turn_matrix(a, (0, 0), (size, size)) for a in turns])
+    images = []
+    for l in lights:
+        shade = np.maximum(normal @ l.astype(np.float32), 0.0) / np.float32(l[2])
+        images.append((albedo * shade[..., None]).astype(np.float32))
+    return images, lights, albedo, normal, height
+
+
+def _angle_deg(a, b):
+    return np.degrees(np.arccos(np.clip((a * b).sum(-1), -1, 1)))
+
+
+def test_lamp_directions_follow_the_turn():
+    lamp = Lamp(30.0, 90.0, "test", "test")  # lamp toward image top
+    d = lamp_directions(lamp, [turn_matrix(0, (0, 0), (10, 10)), turn_matrix(90, (0, 0), (10, 10))])
+    s, c = np.sin(np.radians(30)), np.cos(np.radians(30))
+    np.testing.assert_allclose(d[0], [0, s, c], atol=1e-12)
+    # the sample turned a quarter counterclockwise sees the lamp a quarter clockwise: from its right
+    np.testing.assert_allclose(d[1], [s, 0, c], atol=1e-12)
+
+
+def test_exact_lambertian_observations_are_inverted():
+    images, lights, albedo, normal, _ = _scene()
+    valid = [np.ones(images[0].shape[:2], bool)] * 4
+    r = solve(images, valid, lights)
+    assert r.measured.all()
+    assert _angle_deg(r.normal, normal).max() < 0.05
+    np.testing.assert_allclose(r.albedo, albedo, atol=1e-4)
+    assert (r.glint < 0).all() and (r.shadow < 0).all()
+    assert not r.partial and r.summary()["coverage"] == 1.0
+
+
+def test_glints_and_shadows_are_rejected():
+    images, lights, albedo, normal, _ = _scene()
+    images = [im.copy() for im in images]
+    images[1][10:14, 10:14] += 0.3  # a glint in scan 1
+    images[3][30:34, 30:34] *= 0.1  # a cast shadow in scan 3
+    r = solve(images, [np.ones(normal.shape[:2], bool)] * 4, lights)
+    assert (r.glint[10:14, 10:14] == 1).all()
+    assert (r.shadow[30:34, 30:34] == 3).all()
+    assert _angle_deg(r.normal, normal)[10:14, 10:14].max() < 0.1
+    assert _angle_deg(r.normal, normal)[30:34, 30:34].max() < 0.1
+    np.testing.assert_allclose(r.glint_excess[10:14, 10:14], 0.3, atol=1e-3)
+
+
+def test_missing_observations_reduce_coverage():
+    images, lights, _, normal, _ = _scene()
+    valid = [np.ones(normal.shape[:2], bool) for _ in range(4)]
+    valid[1][:, :10] = False
+    valid[2][:, :10] = False  # two of four missing: not enough for a normal
+    r = solve(images, valid, lights)
+    assert not r.measured[:, :10].any() and r.measured[:, 10:].all()
+
+
+def test_half_turn_pair_measures_the_lamp_axis_only():
+    images, lights, albedo, normal, _ = _scene(turns=(0, 180))
+    r = solve(images, [np.ones(normal.shape[:2], bool)] * 2, lights)
+    assert r.partial and r.measured.all()
+    assert np.abs(r.normal[..., 0]).max() < 1e-6  # the lamp lies along image y: no x tilt is measured
+    # the measured component matches the truth's direction along y
+    assert np.corrcoef(r.normal[..., 1].ravel(), normal[..., 1].ravel())[0, 1] > 0.99
+
+
+def test_height_integrates_back():
+    _, _, _, normal, height = _scene()
+    z = integrate_normals(normal, 1e-4)
+    assert z.max() == 0.0
+    assert np.corrcoef(z.ravel(), height.ravel())[0, 1] > 0.999
+
+
+def test_lamp_incidence_defaults_by_sensor():
+    assert resolve_lamp(device={"sensor": "CCD"}, side="left").incidence_deg == 45.0
+    lamp = resolve_lamp(device={"sensor": "CIS"}, side="left")
+    assert lamp.incidence_deg == 20.0 and lamp.azimuth_deg == 180.0 and lamp.azimuth_source == "option"
+    assert resolve_lamp(incidence_deg=33.0).incidence_source == "option"
