@@ -165,7 +165,8 @@ def backlit(lit: np.ndarray, empty: np.ndarray | None = None, *, names=("the bac
         e = np.asarray(empty, np.float32)
         _check_pair(l, e, names)
         level = np.maximum(luminance(e), 1e-3)
-        if float(np.median(luminance(l))) > 1.05 * float(np.median(level)):
+        # nothing on the glass lets more light through than no sample at all
+        if float((luminance(l) > 1.1 * level).mean()) > 0.02:
             raise InputError(f"{names[0]} is brighter than {names[1]}: are the two backlit files swapped?")
         source = "empty backlit scan"
     else:

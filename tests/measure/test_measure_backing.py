@@ -1,0 +1,59 @@
+"""Opacity and transmittance from two backings and from a backlit pair; swapped files detected."""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import pytest
+
+from usdmat.color import srgb_to_linear
+from usdmat.errors import InputError
+from usdmat.measure.backing import backlit, transmittance_from, two_backings
+from usdmat.metrics.maps import jaccard
+from usdmat.synth.turned import render_turned_set
+
+
+@functools.lru_cache(maxsize=2)
+def _set(seed=3, family="lace"):
+    ts = render_turned_set(seed, 128, turns=2, families=[family], backings=True, backlit=True)
+    return ts, srgb_to_linear(ts.scans[0]), srgb_to_linear(ts.black), srgb_to_linear(ts.backlit), \
+        srgb_to_linear(ts.backlit_empty)
+
+
+def test_two_backings_find_holes_and_outline():
+    ts, white, black, _, _ = _set()
+    r = two_backings(white, black)
+    assert r.method == "two backings" and r.levels["source"] == "measured at the frame's edge"
+    assert jaccard(ts.truth.opacity, r.opacity) >= 0.97
+    assert r.lid_light.shape == white.shape and float(r.lid_light[~r.opacity].max()) == 0.0
+
+
+def test_swapped_backings_are_detected():
+    _, white, black, _, _ = _set()
+    with pytest.raises(InputError, match="swapped"):
+        two_backings(black, white)
+
+
+def test_backlit_pair_measures_transmittance():
+    ts, _, _, lit, empty = _set()
+    r = backlit(lit, empty)
+    assert jaccard(ts.truth.opacity, r.opacity) >= 0.98
+    t = transmittance_from(r.transmitted, ts.truth.albedo, r.opacity)
+    truth = np.where(ts.truth.opacity, ts.truth.transmittance, 0.0)
+    assert np.abs(t - truth).mean() < 0.03
+    with pytest.raises(InputError, match="swapped"):
+        backlit(empty, lit)
+
+
+def test_backlit_without_the_empty_scan_uses_the_edge_level():
+    ts, _, _, lit, _ = _set()
+    r = backlit(lit)
+    assert r.levels["source"] == "measured at the frame's edge"
+    assert jaccard(ts.truth.opacity, r.opacity) >= 0.97
+
+
+def test_transmittance_respects_the_energy_budget():
+    albedo = np.full((4, 4, 3), 0.8, np.float32)
+    t = transmittance_from(np.full((4, 4), 0.5, np.float32), albedo, np.ones((4, 4), bool))
+    np.testing.assert_allclose(t, 0.25, atol=1e-6)  # T·A <= 1 - A  ->  T <= 0.2 / 0.8

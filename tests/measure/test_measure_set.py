@@ -1,0 +1,112 @@
+"""Scan sets: mismatched or missing scans are clear input errors; a turned set converts to an asset that passes
+`usdmat check`; report.json says which maps were measured."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from usdmat import cli
+from usdmat.capture.scan import Scan
+from usdmat.errors import InputError
+from usdmat.measure import MeasureOptions, ScanSet, measure_set
+from usdmat.synth.turned import render_turned_set, turn_matrix, warp_material, write_turned_set
+
+
+def _scan(shape=(32, 32), ppi=600.0, bits=16, source=None):
+    return Scan(np.full(shape + (3,), 0.5, np.float32), ppi, source=source, metadata={"bit_depth": bits})
+
+
+@pytest.mark.parametrize("other,match", [
+    (_scan(shape=(32, 40)), "same scan area"),
+    (_scan(ppi=300.0), "one resolution"),
+    (_scan(bits=8), "same bit depth"),
+])
+def test_mismatched_scans_are_refused(other, match):
+    with pytest.raises(InputError, match=match):
+        ScanSet((_scan(), other))
+
+
+def test_set_rules():
+    with pytest.raises(InputError, match="at most 4"):
+        ScanSet(tuple(_scan() for _ in range(5)))
+    with pytest.raises(InputError, match="needs --backlit"):
+        ScanSet((_scan(),), backlit_empty=_scan())
+    with pytest.raises(InputError, match="options|between 0 and 85"):
+        MeasureOptions(lamp_incidence_deg=90.0)
+
+
+def test_synthetic_turn_moves_normals_with_the_sample():
+    """warp_material turns tangent normals with the sample: they match the normals of the turned height field."""
+    from usdmat.material import Svbsdf
+    from usdmat.synth.materials import normals_from_height
+
+    yy, xx = np.mgrid[0:64, 0:64].astype(np.float32)
+    height = (-1e-4 * (1 + np.sin(xx / 4.0) + 0.5 * np.cos(yy / 6.0))).astype(np.float32)
+    mat = Svbsdf.from_maps(np.full((64, 64, 3), 0.5, np.float32), ppi=600, normal=normals_from_height(height, 0.0254 / 600))
+    moved, moved_h = warp_material(mat, height, turn_matrix(90.0, (3.0, -2.0), (64, 64)))
+    expected = normals_from_height(moved_h, 0.0254 / 600)
+    inner = np.zeros((64, 64), bool)
+    inner[12:-12, 12:-12] = True
+    dot = (moved.normal * expected).sum(-1)[inner]
+    assert np.degrees(np.arccos(np.clip(dot, -1, 1))).mean() < 2.0
+
+
+def test_same_seed_same_bytes():
+    a = render_turned_set(5, 48, turns=2, backings=True)
+    b = render_turned_set(5, 48, turns=2, backings=True)
+    assert all(np.array_equal(x, y) for x, y in zip(a.scans + (a.black,), b.scans + (b.black,)))
+
+
+def test_measure_set_without_estimate_records_provenance():
+    ts = render_turned_set(1, 128, turns=4, families=["twill"], backings=True)
+    from usdmat.color import srgb_to_linear
+
+    scans = tuple(Scan(srgb_to_linear(s), ts.ppi) for s in ts.scans)
+    m = measure_set(ScanSet(scans, black=Scan(srgb_to_linear(ts.black), ts.ppi)))
+    maps = m.report["maps"]
+    assert maps["albedo"]["source"] == "measured" and maps["albedo"]["confidence"] > 0.95
+    assert maps["opacity"]["source"] == maps["transmittance"]["source"] == "measured"
+    assert maps["roughness"]["source"] in ("measured", "default")
+    assert m.report["registration"]["max_residual_px"] < 1.5
+    assert m.svbsdf.shape == (128, 128) and m.height.shape == (128, 128)
+    assert m.height[m.svbsdf.opacity].max() == 0.0
+
+
+@pytest.fixture(scope="module")
+def turned_folder(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("turned")
+    write_turned_set(folder, render_turned_set(1, 96, turns=4, families=["twill"], backings=True))
+    return folder
+
+
+def test_turned_set_converts_to_an_asset_that_passes_check(turned_folder, tmp_path, capsys):
+    scans = [str(turned_folder / f"scan_{i}.tif") for i in range(4)]
+    out = tmp_path / "out"
+    rc = cli.main(["convert", *scans, "--black-backing", str(turned_folder / "black.tif"), "-o", str(out),
+                   "--name", "swatch", "--quiet"])
+    assert rc == 0
+    report = json.loads((out / "swatch" / "report.json").read_text())
+    extra = report["extra"]
+    assert extra["maps"]["albedo"]["source"] == "measured"
+    assert extra["maps"]["normal"]["source"] == "measured"
+    assert extra["maps"]["opacity"]["source"] == "measured"
+    assert extra["measure"]["photometric"]["coverage"] > 0.9
+    assert "measure" in extra["stages"]
+    assert cli.main(["check", str(out / "swatch" / "swatch.usdz")]) == 0
+
+
+def test_missing_or_mismatched_files_fail_before_any_work(turned_folder, tmp_path, capsys):
+    out = tmp_path / "out"
+    s0 = str(turned_folder / "scan_0.tif")
+    assert cli.main(["convert", s0, str(tmp_path / "nope.tif"), "-o", str(out), "--quiet"]) == 2
+    assert "no such scan file" in capsys.readouterr().err
+    from usdmat.imageio import write_tiff
+
+    small = tmp_path / "small.tif"
+    write_tiff(small, np.full((50, 96, 3), 0.5, np.float32), bits=16, ppi=600)
+    assert cli.main(["convert", s0, str(small), "-o", str(out), "--quiet"]) == 2
+    assert "same scan area" in capsys.readouterr().err
+    assert not out.exists() or not any(out.iterdir())
