@@ -41,7 +41,7 @@ def test_lamp_directions_follow_the_turn():
 def test_exact_lambertian_observations_are_inverted():
     images, lights, albedo, normal, _ = _scene()
     valid = [np.ones(images[0].shape[:2], bool)] * 4
-    r = solve(images, valid, lights)
+    r = solve(images, valid, lights, ridge=0.0)
     assert r.measured.all()
     assert _angle_deg(r.normal, normal).max() < 0.05
     np.testing.assert_allclose(r.albedo, albedo, atol=1e-4)
@@ -54,12 +54,23 @@ def test_glints_and_shadows_are_rejected():
     images = [im.copy() for im in images]
     images[1][10:14, 10:14] += 0.3  # a glint in scan 1
     images[3][30:34, 30:34] *= 0.1  # a cast shadow in scan 3
-    r = solve(images, [np.ones(normal.shape[:2], bool)] * 4, lights)
+    r = solve(images, [np.ones(normal.shape[:2], bool)] * 4, lights, ridge=0.0)
     assert (r.glint[10:14, 10:14] == 1).all()
     assert (r.shadow[30:34, 30:34] == 3).all()
     assert _angle_deg(r.normal, normal)[10:14, 10:14].max() < 0.1
     assert _angle_deg(r.normal, normal)[30:34, 30:34].max() < 0.1
     np.testing.assert_allclose(r.glint_excess[10:14, 10:14], 0.3, atol=1e-3)
+
+
+def test_ridge_shrinks_tilt_only_under_a_steep_lamp():
+    """The ridge term barely moves normals under a 45-degree lamp and pulls them toward flat under a 12-degree one."""
+    for incidence, lo, hi in ((45.0, 0.0, 1.0), (12.0, 1.0, 20.0)):
+        images, lights, _, normal, _ = _scene(incidence=incidence)
+        r = solve(images, [np.ones(normal.shape[:2], bool)] * 4, lights)
+        tilt_err = _angle_deg(r.normal, normal).mean()
+        assert lo <= tilt_err < hi, (incidence, tilt_err)
+        flat_tilt = np.degrees(np.arccos(r.normal[..., 2])).mean()
+        assert flat_tilt <= np.degrees(np.arccos(normal[..., 2])).mean() + 1e-3
 
 
 def test_missing_observations_reduce_coverage():

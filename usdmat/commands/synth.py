@@ -12,6 +12,7 @@ usdmat synth -o data/synth_train --count 1000 --size 256 --seed 0
 usdmat synth -o data/real_val --count 200 --seed 1 --pool val
 usdmat synth -o data/clean --count 200 --seed 2 --pool val --clean
 usdmat synth --preview -o docs/synth_preview.png --count 10 --seed 3
+usdmat synth -o data/turned --turns 4 --backings --backlit --count 20 --seed 4   # measured-capture sets
 """
 
 
@@ -34,6 +35,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="contact sheet (I_l, I_d and every map per row): to -o if it ends in .png (no dataset), "
                              "else to DIR/preview.png beside the dataset (first 12 samples)")
     parser.add_argument("--tile", type=int, default=160, help="contact sheet tile size in pixels (default 160)")
+    parser.add_argument("--turns", type=int, choices=(2, 3, 4), default=None,
+                        help="render measured-capture sets instead: each sample scanned N times, turned by hand "
+                             "between scans (truth in scan 0's frame), as DIR/set_NNNNNN/scan_K.tif")
+    parser.add_argument("--backings", action="store_true",
+                        help="with --turns: also scan 0's placement over a black card (black.tif)")
+    parser.add_argument("--backlit", action="store_true",
+                        help="with --turns: also transparency-unit scans with and without the sample")
+    parser.add_argument("--max-angle", type=float, default=3.0,
+                        help="with --turns: hand-placement error of each turn, degrees (default 3)")
+    parser.add_argument("--max-shift", type=float, default=None,
+                        help="with --turns: hand-placement shift per axis, px (default 6%% of --size)")
     parser.add_argument("--quiet", action="store_true", help="no progress output")
 
 
@@ -56,6 +68,10 @@ def run(args: argparse.Namespace) -> int:
         if not args.quiet and (done == total or done % max(total // 10, 1) == 0):
             print(f"usdmat synth: {done}/{total}", file=sys.stderr, flush=True)
 
+    if args.turns is not None:
+        return _turned(args, pool, progress)
+    if args.backings or args.backlit:
+        raise InputError("--backings and --backlit need --turns")
     if args.preview and not 16 <= args.tile <= 1024:
         raise InputError(f"--tile must be between 16 and 1024, got {args.tile}")
     if args.preview and args.output.lower().endswith(".png"):
@@ -91,4 +107,47 @@ def run(args: argparse.Namespace) -> int:
         write_contact_sheet(sheet, [ds[i] for i in range(min(len(ds), 12))], tile=args.tile)
         if not args.quiet:
             print(f"usdmat synth: wrote {sheet}", file=sys.stderr)
+    return 0
+
+
+def _turned(args, pool, progress) -> int:
+    """Write ``--count`` measured-capture sets into a new folder (replaced atomically)."""
+    import json
+    import shutil
+    import tempfile
+    from pathlib import Path
+
+    from usdmat.errors import InputError
+    from usdmat.synth.dataset import sample_seed
+    from usdmat.synth.turned import render_turned_set, write_turned_set
+
+    if args.preview:
+        raise InputError("--preview does not apply to --turns sets")
+    if not 0 <= args.max_angle <= 30:
+        raise InputError(f"--max-angle must lie in [0, 30], got {args.max_angle}")
+    out = Path(args.output)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        index = []
+        for i in range(args.count):
+            seed = sample_seed(args.seed, i)
+            ts = render_turned_set(seed, args.size, turns=args.turns, families=args.families, ppi=args.ppi,
+                                   pool_split=pool, max_angle_deg=args.max_angle, max_shift_px=args.max_shift,
+                                   backings=args.backings, backlit=args.backlit)
+            name = f"set_{i:06d}"
+            write_turned_set(tmp / name, ts)
+            index.append({"name": name, "seed": seed, "family": ts.params["family"]})
+            progress(i + 1, args.count)
+        (tmp / "index.json").write_text(json.dumps({"kind": "turned", "turns": args.turns, "size": args.size,
+                                                    "seed": args.seed, "sets": index}, indent=1) + "\n",
+                                        encoding="utf-8")
+        if out.exists():
+            shutil.rmtree(out)
+        tmp.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    if not args.quiet:
+        print(f"usdmat synth: wrote {args.count} turned sets of {args.turns} scans to {out}", file=sys.stderr)
     return 0

@@ -73,8 +73,14 @@ class PhotometricResult:
         }
 
 
-def _lsq(y: np.ndarray, use: np.ndarray, lights: np.ndarray, min_obs: int) -> tuple[np.ndarray, np.ndarray]:
+def _lsq(y: np.ndarray, use: np.ndarray, lights: np.ndarray, min_obs: int, ridge: float = 0.0
+         ) -> tuple[np.ndarray, np.ndarray]:
     """g per pixel from the used observations, grouped by which ones are used (at most 2^K groups).
+
+    A ridge term ``ridge · m`` on the tilt (x, y) of g pulls it toward a flat normal where the lamp is steep: with
+    all lamps at incidence θ the tilt is measured with weight ~tan²θ, so a CIS lamp (10-30 degrees) turns noise
+    and gloss into large false tilts without it, while a CCD lamp (45 degrees) is barely affected. It also makes a
+    half-turn pair solvable (the untouched axis stays flat).
 
     y : (K, N) float32; use : (K, N) bool; lights : (K, 3). Returns g (3, N) float32 and ok (N,) bool."""
     k = y.shape[0]
@@ -88,24 +94,27 @@ def _lsq(y: np.ndarray, use: np.ndarray, lights: np.ndarray, min_obs: int) -> tu
         if len(rows) < min_obs:
             continue
         sel = code == c
-        pinv = np.linalg.pinv(lights[rows]).astype(np.float32)  # (3, m); minimum norm for m = 2
+        sub = lights[rows]
+        normal_eq = sub.T @ sub + ridge * len(rows) * np.diag([1.0, 1.0, 0.0])
+        pinv = (np.linalg.solve(normal_eq, sub.T) if ridge > 0 else np.linalg.pinv(sub)).astype(np.float32)
         g[:, sel] = pinv @ y[rows][:, sel]
         ok[sel] = True
     return g, ok
 
 
-def _leave_one_out(y: np.ndarray, use: np.ndarray, lights: np.ndarray, left_out: np.ndarray) -> np.ndarray:
+def _leave_one_out(y: np.ndarray, use: np.ndarray, lights: np.ndarray, left_out: np.ndarray,
+                   ridge: float = 0.0) -> np.ndarray:
     """Each pixel's prediction of its observation ``left_out[pixel]`` from its other observations, (N,) (nan: too
     few others)."""
     cols = np.arange(y.shape[1])
     others = use.copy()
     others[left_out, cols] = False
-    g, ok = _lsq(y, others, lights, 3)
+    g, ok = _lsq(y, others, lights, 3, ridge)
     return np.where(ok, (lights[left_out] * g.T).sum(1), np.nan)
 
 
 def solve(images, valid, lights: np.ndarray, *, ring_tol: float = 0.06, shadow_ratio: float = 0.35,
-          saturation: float = 0.98, band_rows: int = 256) -> PhotometricResult:
+          saturation: float = 0.98, ridge: float = 0.02, band_rows: int = 256) -> PhotometricResult:
     """Fit albedo and normals to registered scans.
 
     Parameters
@@ -116,6 +125,7 @@ def solve(images, valid, lights: np.ndarray, *, ring_tol: float = 0.06, shadow_r
     ring_tol : relative disagreement of four or more observations above which one is rejected
     shadow_ratio : a darkest observation under this fraction of its leave-one-out prediction is a shadow
     saturation : observations at or above this (any channel) are clipped glints and never used
+    ridge : pull of the tilt toward flat (see `_lsq`); 0 for plain least squares
     band_rows : rows per processing band (memory: about 60 bytes per pixel of band, whatever the image size)
 
     Returns
@@ -162,7 +172,7 @@ def solve(images, valid, lights: np.ndarray, *, ring_tol: float = 0.06, shadow_r
             idx = np.nonzero(full)[0]
             if idx.size:
                 yy, uu = y[:, idx], ok_obs[:, idx]
-                g_all, _ = _lsq(yy, uu, scaled, 3)
+                g_all, _ = _lsq(yy, uu, scaled, 3)  # consistency: plain least squares
                 pred = scaled @ g_all
                 mean = np.maximum(np.where(uu, yy, 0).sum(0) / np.maximum(uu.sum(0), 1), 1e-4)
                 dev = np.where(uu, np.abs(yy - pred), 0).max(0) / mean
@@ -182,7 +192,7 @@ def solve(images, valid, lights: np.ndarray, *, ring_tol: float = 0.06, shadow_r
                 sh[idx[is_shadow]] = dark[is_shadow]
                 gl[idx[is_glint]] = bright[is_glint]
                 ex[idx[is_glint]] = (yy[bright, cols] - pb)[is_glint]
-        g, ok = _lsq(y, use, scaled, min_obs)
+        g, ok = _lsq(y, use, scaled, min_obs, ridge)
         rho = np.sqrt((g * g).sum(0))
         ok &= (g[2] > 0.05 * rho) & (rho > 1e-4)
         nrm = np.where(ok, g / np.maximum(rho, 1e-8), np.array([[0.0], [0.0], [1.0]], np.float32))
