@@ -50,7 +50,7 @@ def test_exact_lambertian_observations_are_inverted():
 
 
 def test_glints_and_shadows_are_rejected():
-    images, lights, albedo, normal, _ = _scene()
+    images, lights, _, normal, _ = _scene()
     images = [im.copy() for im in images]
     images[1][10:14, 10:14] += 0.3  # a glint in scan 1
     images[3][30:34, 30:34] *= 0.1  # a cast shadow in scan 3
@@ -83,7 +83,7 @@ def test_missing_observations_reduce_coverage():
 
 
 def test_half_turn_pair_measures_the_lamp_axis_only():
-    images, lights, albedo, normal, _ = _scene(turns=(0, 180))
+    images, lights, _, normal, _ = _scene(turns=(0, 180))
     r = solve(images, [np.ones(normal.shape[:2], bool)] * 2, lights)
     assert r.partial and r.measured.all()
     assert np.abs(r.normal[..., 0]).max() < 1e-6  # the lamp lies along image y: no x tilt is measured

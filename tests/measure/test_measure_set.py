@@ -110,3 +110,14 @@ def test_missing_or_mismatched_files_fail_before_any_work(turned_folder, tmp_pat
     assert cli.main(["convert", s0, str(small), "-o", str(out), "--quiet"]) == 2
     assert "same scan area" in capsys.readouterr().err
     assert not out.exists() or not any(out.iterdir())
+
+
+def test_synth_writes_turned_sets(tmp_path):
+    out = tmp_path / "sets"
+    assert cli.main(["synth", "-o", str(out), "--turns", "2", "--backings", "--count", "1", "--size", "48",
+                     "--pool", "none", "--quiet"]) == 0
+    folder = out / "set_000000"
+    assert {p.name for p in folder.iterdir()} >= {"scan_0.tif", "scan_1.tif", "black.tif", "params.json", "truth"}
+    params = json.loads((folder / "params.json").read_text())
+    assert params["turns"] == 2 and len(params["matrices"]) == 2
+    assert cli.main(["synth", "-o", str(tmp_path / "x"), "--backings", "--quiet"]) == 2

@@ -130,7 +130,8 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
     images, valid = [], []
     for scan, placement in zip(turned, reg.placements):
         if placement.index == 0:
-            images.append(np.array(scan.image, np.float32))
+            # read-only unless the lid's light is to be taken out of it below
+            images.append(np.array(scan.image, np.float32) if scan_set.black is not None else scan.image)
             valid.append(np.ones(shape, bool))
         else:
             im, v = warp_to_reference(scan.image, placement, shape)
@@ -176,8 +177,7 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
         lights = lamp_directions(lamp, [p.matrix for p in reg.placements])
         ps = solve(images, valid, lights, ring_tol=opts.ring_tol, shadow_ratio=opts.shadow_ratio)
         measured = ps.measured & region
-        albedo = ps.albedo.copy()
-        normal = ps.normal.copy()
+        albedo, normal = ps.albedo, ps.normal  # the fit's own arrays, filled in place below
         photometric = ps.summary(region)
         gloss = fit_gloss(ps, region)
     else:

@@ -1,14 +1,17 @@
 """Height from normals: the least-squares integrable surface (Frankot & Chellappa 1988), by FFT.
 
-The slopes are mirrored into a (2H, 2W) even extension before the transform, so the periodic solution meets no
-artificial jump at the frame's edge.
+Up to `MIRROR_MAX_PIXELS` the slopes are mirrored into a (2H, 2W) even extension before the transform, so the
+periodic solution meets no artificial jump at the frame's edge; larger frames are solved as they are (four times less
+memory), which costs nothing when the sample lies inside the frame with flat backing around it.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["integrate_normals"]
+__all__ = ["MIRROR_MAX_PIXELS", "integrate_normals"]
+
+MIRROR_MAX_PIXELS = 4_000_000
 
 
 def integrate_normals(normal: np.ndarray, texel_size: float, *, region: np.ndarray | None = None,
@@ -37,19 +40,26 @@ def integrate_normals(normal: np.ndarray, texel_size: float, *, region: np.ndarr
         p = np.where(region, p, 0.0).astype(np.float32)
         q = np.where(region, q, 0.0).astype(np.float32)
     h, w = p.shape
-    # even extension of h: dh/dcol is odd across the mirrored columns, dh/drow even, and vice versa
-    pe = np.block([[p, -p[:, ::-1]], [p[::-1], -p[::-1, ::-1]]])
-    qe = np.block([[q, q[:, ::-1]], [-q[::-1], -q[::-1, ::-1]]])
-    fy = sfft.fftfreq(2 * h).astype(np.float32)[:, None] * np.float32(2 * np.pi)
-    fx = sfft.rfftfreq(2 * w).astype(np.float32)[None, :] * np.float32(2 * np.pi)
-    pf = sfft.rfft2(pe, workers=-1)
-    qf = sfft.rfft2(qe, workers=-1)
-    del pe, qe
+    k = 2 if h * w <= MIRROR_MAX_PIXELS else 1
+    if k == 2:
+        # even extension of h: dh/dcol is odd across the mirrored columns, dh/drow even, and vice versa
+        p = np.block([[p, -p[:, ::-1]], [p[::-1], -p[::-1, ::-1]]])
+        q = np.block([[q, q[:, ::-1]], [-q[::-1], -q[::-1, ::-1]]])
+    fy = sfft.fftfreq(k * h).astype(np.float32)[:, None] * np.float32(2 * np.pi)
+    fx = sfft.rfftfreq(k * w).astype(np.float32)[None, :] * np.float32(2 * np.pi)
+    pf = sfft.rfft2(p, workers=-1)
+    del p
+    qf = sfft.rfft2(q, workers=-1)
+    del q
     denom = fx * fx + fy * fy
     denom[0, 0] = 1.0
-    zf = (-1j * fx * pf - 1j * fy * qf) / denom
-    zf[0, 0] = 0.0
-    z = sfft.irfft2(zf, s=(2 * h, 2 * w), workers=-1)[:h, :w].astype(np.float32)
+    pf *= -1j * fx
+    qf *= -1j * fy
+    pf += qf
+    del qf
+    pf /= denom
+    pf[0, 0] = 0.0
+    z = np.ascontiguousarray(sfft.irfft2(pf, s=(k * h, k * w), workers=-1)[:h, :w], dtype=np.float32)
     top = float(z[region].max()) if region is not None and region.any() else float(z.max())
     z -= np.float32(top)
     if region is not None:
