@@ -159,6 +159,8 @@ def _mean(rows, key):
 
 
 def print_turned(title, rows, turns, networks):
+    if not rows:
+        return
     ok = [r for r in rows if "error" not in r]
     print(f"\n## {title}: {len(ok)} of {len(rows)} sets solved")
     for r in rows:
@@ -198,6 +200,8 @@ def print_turned(title, rows, turns, networks):
 
 def print_backings(rows):
     ok = [r for r in rows if "jaccard_2b" in r]
+    if not ok:
+        return
     print(f"\n## Opacity and transmittance ({len(ok)} sets: 4 turns + black card + transparency unit)")
     print("| family | n | Jaccard (two backings) | T L1 (two backings) | Jaccard (backlit) | T L1 (backlit) |")
     print("|---|---|---|---|---|---|")
@@ -265,6 +269,7 @@ def main(argv=None) -> int:
     ap.add_argument("--size", type=int, default=256, help="pixels per side of the synthetic sets (default 256)")
     ap.add_argument("--big", type=int, default=4700, help="side of the 22 MP timing set (default 4700)")
     ap.add_argument("--no-big", action="store_true", help="skip the 22 MP timing")
+    ap.add_argument("--big-only", action="store_true", help="only the 22 MP timing")
     ap.add_argument("--no-network", action="store_true", help="skip the single-scan networks' normal error")
     ap.add_argument("--json", metavar="FILE", help="also write every row as JSON")
     ap.add_argument("--child", metavar="DIR", help=argparse.SUPPRESS)
@@ -272,18 +277,20 @@ def main(argv=None) -> int:
     if args.child:
         big_child(args.child)
         return 0
-    networks = None if args.no_network else _Networks()
+    networks = None if args.no_network or args.big_only else _Networks()
     print("# usdmat measured capture benchmark")
     print(f"synthetic sets of {args.size} px, seeds from {SEED_BASE} (held out), procedural families; "
           "lamp given as a scanner profile would unless said")
     out = {}
+    if args.big_only:
+        args.count = 0
     rows4 = run_turned(args.count, args.size, 4, networks=networks)
     print_turned("Four turns", rows4, 4, networks)
     rows2 = run_turned(args.count, args.size, 2, networks=networks)
     print_turned("Two turns (half turn)", rows2, 2, networks)
     rows4f = run_turned(args.count, args.size, 4, lamp_known=False)
     print_turned("Four turns, lamp found by usdmat (sensor-type incidence, rim-shadow side)", rows4f, 4, None)
-    ok = [r for r in rows4f if "error" not in r]
+    ok = [r for r in rows4f if "error" not in r and "lamp_found" in r]
     if ok:
         print(f"lamp side found from the rim shadow in {sum(r['lamp_found'] == 'rim shadow' for r in ok)}/{len(ok)} "
               f"sets, right in {sum(r['lamp_side_ok'] for r in ok)}/{len(ok)}")

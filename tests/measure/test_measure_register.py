@@ -69,3 +69,16 @@ def test_rescale_matrix_round_trip():
     m = np.array([[0.0, 1.0, 12.5], [-1.0, 0.0, 300.25]])
     back = rescale_matrix(rescale_matrix(m, 1.0, 0.25), 0.25, 1.0)
     np.testing.assert_allclose(back, m, atol=1e-9)
+
+
+def test_warped_scan_bands_match_the_whole_warp():
+    from usdmat.measure.register import WarpedScan, warp_to_reference
+
+    ts, scans = _set(1, "twill")
+    reg = register(scans)
+    p = reg.placements[2]
+    whole, valid = warp_to_reference(scans[2], p, scans[2].shape[:2])
+    lazy = WarpedScan(scans[2], p.matrix, scans[2].shape[:2])
+    bands = np.concatenate([lazy[r:r + 37] for r in range(0, 160, 37)])
+    np.testing.assert_allclose(bands, whole, atol=1e-5)
+    assert np.array_equal(np.concatenate([lazy.valid[r:r + 37] for r in range(0, 160, 37)]), valid)

@@ -68,6 +68,10 @@ def test_measure_set_without_estimate_records_provenance():
     m = measure_set(ScanSet(scans, black=Scan(srgb_to_linear(ts.black), ts.ppi)))
     maps = m.report["maps"]
     assert maps["albedo"]["source"] == "measured" and maps["albedo"]["confidence"] > 0.95
+    # no lamp side given and no rim shadow on this set: normals are not shipped from an assumed lamp
+    if m.report["lamp"]["azimuth_source"].startswith("default"):
+        assert maps["normal"]["source"] == "default" and "lamp's side" in maps["normal"]["reason"]
+        assert np.allclose(m.svbsdf.normal[..., 2], 1.0)
     assert maps["opacity"]["source"] == maps["transmittance"]["source"] == "measured"
     assert maps["roughness"]["source"] in ("measured", "default")
     assert m.report["registration"]["max_residual_px"] < 1.5
@@ -85,8 +89,10 @@ def turned_folder(tmp_path_factory):
 def test_turned_set_converts_to_an_asset_that_passes_check(turned_folder, tmp_path, capsys):
     scans = [str(turned_folder / f"scan_{i}.tif") for i in range(4)]
     out = tmp_path / "out"
+    lamp = json.loads((turned_folder / "params.json").read_text())["lamp"]["lamps"][0]
+    side = {("y", 1): "top", ("y", -1): "bottom", ("x", 1): "right", ("x", -1): "left"}[(lamp["axis"], lamp["side"])]
     rc = cli.main(["convert", *scans, "--black-backing", str(turned_folder / "black.tif"), "-o", str(out),
-                   "--name", "swatch", "--quiet"])
+                   "--name", "swatch", "--lamp-side", side, "--lamp-incidence", str(lamp["incidence_deg"]), "--quiet"])
     assert rc == 0
     report = json.loads((out / "swatch" / "report.json").read_text())
     extra = report["extra"]
@@ -95,6 +101,7 @@ def test_turned_set_converts_to_an_asset_that_passes_check(turned_folder, tmp_pa
     assert extra["maps"]["opacity"]["source"] == "measured"
     assert extra["measure"]["photometric"]["coverage"] > 0.9
     assert "measure" in extra["stages"]
+    assert extra["measure"]["lamp"]["azimuth_source"] == "option"
     assert cli.main(["check", str(out / "swatch" / "swatch.usdz")]) == 0
 
 

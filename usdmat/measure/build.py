@@ -103,7 +103,7 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
     from usdmat.measure.height import integrate_normals
     from usdmat.measure.lamp import lamp_directions, resolve_lamp
     from usdmat.measure.photometric import solve
-    from usdmat.measure.register import Placement, Registration, register, warp_to_reference
+    from usdmat.measure.register import Placement, Registration, WarpedScan, register
 
     opts = options or MeasureOptions()
 
@@ -127,26 +127,17 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
     notify("register", 1)
     lamp = resolve_lamp(incidence_deg=opts.lamp_incidence_deg, side=opts.lamp_side, device=ref.device,
                         image=ref.image, outline=reg.outline)
-    images, valid = [], []
-    for scan, placement in zip(turned, reg.placements):
-        if placement.index == 0:
-            # read-only unless the lid's light is to be taken out of it below
-            images.append(np.array(scan.image, np.float32) if scan_set.black is not None else scan.image)
-            valid.append(np.ones(shape, bool))
-        else:
-            im, v = warp_to_reference(scan.image, placement, shape)
-            images.append(im)
-            valid.append(v)
-
     backing = None
     transmission = None
     if scan_set.black is not None:
         backing = two_backings(ref.image, scan_set.black.image, lid_spread_px=opts.lid_spread_px,
                                names=(names[0], "the black-backing scan"))
-        # the lid's light seen through the sheet is fixed to the sample: take it out of every white-lid scan
-        for im, v in zip(images, valid):
-            im -= np.where(v[..., None], backing.lid_light, 0.0)
-            np.maximum(im, 0.0, out=im)
+    # the lid's light seen through the sheet is fixed to the sample: taken out of every white-lid scan. Scans are
+    # resampled into scan 0's frame band by band as the solve reads them (no full-size copies at 22 MP).
+    lid = None if backing is None else backing.lid_light
+    images = [WarpedScan(scan.image, placement.matrix, shape, subtract=lid)
+              for scan, placement in zip(turned, reg.placements)]
+    valid = [im.valid for im in images]
     if scan_set.backlit is not None:
         transmission = backlit(scan_set.backlit.image,
                                None if scan_set.backlit_empty is None else scan_set.backlit_empty.image)
@@ -183,7 +174,7 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
     else:
         ps = None
         measured = np.zeros(shape, bool)
-        albedo = np.array(images[0], np.float32)
+        albedo = np.array(images[0][0:shape[0]], np.float32)
         normal = np.zeros(shape + (3,), np.float32)
         normal[..., 2] = 1.0
         photometric = None
@@ -194,7 +185,10 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
     fill = region & ~measured
     fallback = "none needed"
     est = None
-    if fill.any() or gloss is None or not gloss.measured:
+    # |g| (the albedo) does not depend on the lamp's azimuth, the normals do: a lamp side that is only assumed
+    # would ship normals turned or inverted, so they are not measured then
+    lamp_known = not lamp.azimuth_source.startswith("default")
+    if fill.any() or gloss is None or not gloss.measured or not lamp_known:
         est = single_scan()
     if fill.any():
         if est is not None:
@@ -205,6 +199,11 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
             albedo[fill] = np.clip(ref.image[fill], 0.0, 1.0)
             normal[fill] = (0.0, 0.0, 1.0)
             fallback = "scan 0 itself with a flat normal"
+    if not lamp_known and ps is not None:
+        if est is not None:
+            normal[...] = est.normal
+        else:
+            normal[...] = (0.0, 0.0, 1.0)
     normal[~region] = (0.0, 0.0, 1.0)
     normal[..., 2] = np.maximum(normal[..., 2], 0.0)
     normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-6)
@@ -215,6 +214,12 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
         maps = {"albedo": _map_record("measured", share, why),
                 "normal": _map_record("measured", share, why + ("; two scans measure the tilt along the lamp's "
                                                                 "axis only" if ps is not None and ps.partial else ""))}
+        if not lamp_known:
+            maps["normal"] = _map_record("estimated" if est is not None else "default", 0.0,
+                                         "the lamp's side is unknown (no --lamp-side, none in the scanner profile, "
+                                         "no rim shadow): measured normals would be turned or inverted, so the "
+                                         + ("single-scan estimate is kept" if est is not None else "flat default "
+                                            "is kept"))
     else:
         src = "estimated" if est is not None else "default"
         maps = {"albedo": _map_record(src, 0.0, "one scan: nothing measured" if est is not None
@@ -254,7 +259,7 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
     maps["opacity"] = opacity_record
 
     height = integrate_normals(normal, ref.texel_size, region=region)
-    maps["height"] = _map_record("measured" if share > 0 else "default", share,
+    maps["height"] = _map_record("measured" if share > 0 and lamp_known else "default", share if lamp_known else 0.0,
                                  "integrated from the normals (Frankot-Chellappa)")
     report = {
         "kind": "measured",

@@ -119,8 +119,9 @@ def solve(images, valid, lights: np.ndarray, *, ring_tol: float = 0.06, shadow_r
 
     Parameters
     ----------
-    images : sequence of K (H, W, 3) float32, linear, calibrated (white sheet = 1), in scan 0's frame
-    valid : sequence of K (H, W) bool, where each scan has data (`warp_to_reference`)
+    images : sequence of K (H, W, 3) float32, linear, calibrated (white sheet = 1), in scan 0's frame; anything
+        with ``.shape`` whose row slices give such arrays (`usdmat.measure.register.WarpedScan`)
+    valid : sequence of K (H, W) bool, where each scan has data (`warp_to_reference`), or row-sliceable alike
     lights : (K, 3) unit lamp directions in scan 0's tangent frame (`lamp_directions`)
     ring_tol : relative disagreement of four or more observations above which one is rejected
     shadow_ratio : a darkest observation under this fraction of its leave-one-out prediction is a shadow
@@ -143,7 +144,7 @@ def solve(images, valid, lights: np.ndarray, *, ring_tol: float = 0.06, shadow_r
                          f"{len(valid)} masks, lights of shape {np.asarray(lights).shape}")
     h, w = images[0].shape[:2]
     for im, v in zip(images, valid):
-        if im.shape != (h, w, 3) or v.shape != (h, w):
+        if tuple(im.shape) != (h, w, 3) or tuple(v.shape) != (h, w):
             raise InputError(f"photometric stereo: every scan must be ({h}, {w}, 3) with a ({h}, {w}) mask")
     lights = np.asarray(lights, np.float64)
     scaled = lights / lights[:, 2:3]  # I = g · l / cos θ

@@ -25,7 +25,7 @@ from usdmat.measure.proxy import (
     texture_energy,
 )
 
-__all__ = ["Placement", "Registration", "register", "rescale_matrix", "warp_to_reference"]
+__all__ = ["Placement", "Registration", "WarpedScan", "register", "rescale_matrix", "warp_to_reference"]
 
 COARSE_SIDE = 384
 FINE_SIDE = 1536
@@ -150,6 +150,48 @@ def warp_to_reference(image: np.ndarray, placement: Placement, shape) -> tuple[n
     inside[1:-1, 1:-1] = 1
     valid = _warp(inside, placement.matrix, shape, nearest=True) > 0
     return warped, valid
+
+
+class WarpedScan:
+    """A scan seen in scan 0's frame, resampled band by band on demand (no full-size copy).
+
+    ``warped[r0:r1]`` is rows r0..r1 of `warp_to_reference`'s image, minus ``subtract[r0:r1]`` where given (clipped
+    at 0); ``warped.valid[r0:r1]`` the rows of its mask. Only row slices are supported.
+    """
+
+    def __init__(self, image: np.ndarray, matrix: np.ndarray, shape, subtract: np.ndarray | None = None):
+        self.image = image
+        self.matrix = np.asarray(matrix, np.float64)
+        self.shape = (int(shape[0]), int(shape[1]), 3)
+        self.subtract = subtract
+        self.valid = _ValidRows(self)
+
+    def _band(self, r0: int, r1: int, image: np.ndarray, nearest: bool = False) -> np.ndarray:
+        # rows r0..r1 of scan 0's frame: shift the output grid by r0 before mapping into the scan
+        shifted = _compose(self.matrix, np.array([[1.0, 0, 0], [0, 1.0, float(r0)]]))
+        return _warp(image, shifted, (r1 - r0, self.shape[1]), nearest=nearest)
+
+    def __getitem__(self, rows: slice) -> np.ndarray:
+        r0, r1, _ = rows.indices(self.shape[0])
+        band = self._band(r0, r1, np.asarray(self.image, np.float32))
+        if self.subtract is not None:
+            band = np.where(self.valid[r0:r1][..., None], band - self.subtract[r0:r1], band)
+            np.maximum(band, 0.0, out=band)
+        return band
+
+
+class _ValidRows:
+    def __init__(self, warped: WarpedScan):
+        self.warped = warped
+        h, w = np.asarray(warped.image).shape[:2]
+        inside = np.zeros((h, w), np.uint8)
+        inside[1:-1, 1:-1] = 1
+        self.inside = inside
+        self.shape = warped.shape[:2]
+
+    def __getitem__(self, rows: slice) -> np.ndarray:
+        r0, r1, _ = rows.indices(self.shape[0])
+        return self.warped._band(r0, r1, self.inside, nearest=True) > 0
 
 
 def _ncc(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> float:
