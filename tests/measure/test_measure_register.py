@@ -74,7 +74,7 @@ def test_rescale_matrix_round_trip():
 def test_warped_scan_bands_match_the_whole_warp():
     from usdmat.measure.register import WarpedScan, warp_to_reference
 
-    ts, scans = _set(1, "twill")
+    _, scans = _set(1, "twill")
     reg = register(scans)
     p = reg.placements[2]
     whole, valid = warp_to_reference(scans[2], p, scans[2].shape[:2])

@@ -11,7 +11,7 @@ import argparse
 import json
 import sys
 
-from usdmat.commands.argtypes import add_option_arguments, options_from_args
+from usdmat.commands.argtypes import add_option_arguments, options_from_args, positive_float
 
 HELP = "convert one flatbed scan into a USD asset (delight, estimate the SVBSDF, export)"
 EXAMPLE = """\
