@@ -171,6 +171,13 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
         albedo, normal = ps.albedo, ps.normal  # the fit's own arrays, filled in place below
         photometric = ps.summary(region)
         gloss = fit_gloss(ps, region)
+        if len(turned) == 2:
+            # do no harm: on held-out synthetic pairs (docs/measured_capture.md) a half-turn pair's albedo lost
+            # 1.0 dB against the scan itself and its normals were worse than flat on 4 of 6 families, so a pair
+            # is registered and reported but its photometric maps do not ship
+            measured = np.zeros(shape, bool)
+            photometric = {**photometric, "shipped": False,
+                           "why_not": "a half-turn pair measures less than it guesses (docs/measured_capture.md)"}
     else:
         ps = None
         measured = np.zeros(shape, bool)
@@ -222,9 +229,10 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
                                             "is kept"))
     else:
         src = "estimated" if est is not None else "default"
-        maps = {"albedo": _map_record(src, 0.0, "one scan: nothing measured" if est is not None
-                                      else "scan 0 itself"),
-                "normal": _map_record(src, 0.0, "one scan: nothing measured" if est is not None else "flat")}
+        why = ("a half-turn pair: its photometric albedo and normals did worse than the default on held-out sets, "
+               "so they are not used" if len(turned) == 2 else "one scan: nothing measured")
+        maps = {"albedo": _map_record(src, 0.0, why if est is not None else "scan 0 itself"),
+                "normal": _map_record(src, 0.0, why if est is not None else "flat")}
 
     if gloss is not None and gloss.measured:
         roughness = np.full(shape, gloss.roughness, np.float32)
