@@ -9,8 +9,9 @@ $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
+# the preview extra (Mitsuba 3) so that the demo writes preview.png
 install: $(BIN)/python
-	$(BIN)/pip install --quiet -e .
+	$(BIN)/pip install --quiet -e ".[preview]"
 
 install-dev: $(BIN)/python
 	$(BIN)/pip install --quiet -e ".[train,eval,preview,dev]"
