@@ -16,8 +16,6 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
-
 from usdmat.errors import InputError
 from usdmat.options import ConvertOptions
 from usdmat.timing import StageTimer
@@ -194,8 +192,8 @@ def convert(path_or_scan, out_dir, *, name=None, options=None, models_dir=None, 
     from usdmat.capture.scan import Scan, read_scan
     from usdmat.export import check_asset_name
     from usdmat.inference.confidence import (
-        blend_albedo,
         default_svbsdf,
+        gate_albedo,
         gate_svbsdf,
         load_calibration,
         map_provenance,
@@ -270,9 +268,7 @@ def convert(path_or_scan, out_dir, *, name=None, options=None, models_dir=None, 
         with timer.stage("delight"):
             delit = delight(scan, model=delight_model, tile=opts.tile, coarse=opts.coarse, progress=progress)
         timer.add(delit.timings)
-        if albedo_weight < 1.0:
-            delit = replace(delit, albedo=blend_albedo(np.clip(scan.image, 0.0, 1.0), delit.albedo, albedo_weight),
-                            details={**delit.details, "calibrated_weight": albedo_weight})
+        delit = gate_albedo(scan, delit, albedo_weight)
     elif directional:
         delit = DelitScan.from_scan(scan, reason="delighting skipped: " + calibration.gate("albedo").reason)
     else:

@@ -37,6 +37,7 @@ __all__ = [
     "MapGate",
     "blend_albedo",
     "default_svbsdf",
+    "gate_albedo",
     "gate_svbsdf",
     "load_calibration",
     "map_provenance",
@@ -201,6 +202,24 @@ def blend_albedo(scan: np.ndarray, delit: np.ndarray, weight: float) -> np.ndarr
         out[r0:r0 + _BAND] *= np.float32(weight)
         out[r0:r0 + _BAND] += s
     return out
+
+
+def gate_albedo(scan, delit, weight: float):
+    """The delit scan with its albedo shrunk toward the scan itself (:func:`blend_albedo`); `delit` as it is at
+    weight 1.
+
+    Parameters
+    ----------
+    scan : usdmat.Scan, the directional scan that was delit
+    delit : usdmat.inference.delight.DelitScan
+    weight : float in [0, 1], the albedo gate's weight
+    """
+    from dataclasses import replace
+
+    if weight >= 1.0:
+        return delit
+    albedo = blend_albedo(np.clip(scan.image, 0.0, 1.0), delit.albedo, weight)
+    return replace(delit, albedo=albedo, details={**delit.details, "calibrated_weight": float(weight)})
 
 
 def _shrink_normal(normal: np.ndarray, weight: float) -> np.ndarray:

@@ -108,8 +108,15 @@ def fit_calibration(datasets, models_dir=None, *, limit: int | None = None, coar
     """
     from usdmat.capture.scan import Scan
     from usdmat.color import srgb_to_linear
-    from usdmat.inference.confidence import MAP_NAMES, Calibration, MapGate, _shrink_normal, blend_albedo
-    from usdmat.inference.delight import DelitScan, delight
+    from usdmat.inference.confidence import (
+        MAP_NAMES,
+        Calibration,
+        MapGate,
+        _shrink_normal,
+        blend_albedo,
+        gate_albedo,
+    )
+    from usdmat.inference.delight import delight
     from usdmat.inference.registry import load_model
     from usdmat.inference.svbsdf import estimate_svbsdf
     from usdmat.metrics import maps
@@ -167,10 +174,7 @@ def fit_calibration(datasets, models_dir=None, *, limit: int | None = None, coar
         for i in range(count):
             s = ds[i]
             lit, delit = cache.pop((name, i))
-            if w_albedo == 0:
-                delit = DelitScan.from_scan(lit)
-            elif w_albedo < 1:
-                delit = DelitScan(albedo=blend_albedo(np.clip(lit.image, 0, 1), delit.albedo, w_albedo), ppi=lit.ppi)
+            delit = gate_albedo(lit, delit, w_albedo)
             est = estimate_svbsdf(delit, model=sm)
             gt = s.material
             rows["normal"].append([-maps.angular_error(gt.normal, _shrink_normal(est.normal, w)) for w in WEIGHTS])

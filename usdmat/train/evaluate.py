@@ -97,7 +97,7 @@ def evaluate(dataset, models_dir=None, *, limit: int | None = None, coarse: bool
     """
     from usdmat.capture.scan import Scan
     from usdmat.color import linear_to_srgb, srgb_to_linear
-    from usdmat.inference.confidence import blend_albedo, gate_svbsdf, load_calibration
+    from usdmat.inference.confidence import default_svbsdf, gate_albedo, gate_svbsdf, load_calibration
     from usdmat.inference.delight import DelitScan, delight
     from usdmat.inference.svbsdf import estimate_svbsdf
     from usdmat.metrics import LPIPS_UNAVAILABLE, SVBSDF_KEYS, delighting_table, svbsdf_tables
@@ -125,9 +125,7 @@ def evaluate(dataset, models_dir=None, *, limit: int | None = None, coarse: bool
         no_delight = DelitScan.from_scan(lit, reason="evaluation baseline: no delighting")
         delit = delight(lit, model=dm, coarse=coarse) if dm is not None else None
         w_albedo = calibration.gate("albedo").weight
-        shipped = None if delit is None else (
-            delit if w_albedo >= 1 else
-            DelitScan(albedo=blend_albedo(np.clip(lit.image, 0, 1), delit.albedo, w_albedo), ppi=lit.ppi))
+        shipped = None if delit is None else gate_albedo(lit, delit, w_albedo)
         base = delighting_table(s.diffuse, s.directional, encoding="srgb")
         d_rows["no delighting"].append(base)
         record = {"index": i, "psnr_no_delighting": base["PSNR"]}
@@ -146,11 +144,7 @@ def evaluate(dataset, models_dir=None, *, limit: int | None = None, coarse: bool
             opaque = {"transmittance": np.zeros(gt.shape, np.float32), "opacity": np.ones(gt.shape, bool)}
             estimates = {"diffuse input": est_diffuse, "no delighting": est_plain,
                          "opaque + no delighting": est_plain.replace(**opaque)}
-            flat = np.zeros(gt.shape + (3,), np.float32)
-            flat[..., 2] = 1.0
-            constants = {m: np.full(gt.shape, calibration.gate(m).constant or 0.5, np.float32)
-                         for m in ("roughness", "specular")}
-            estimates["defaults"] = est_plain.replace(normal=flat, **constants, **opaque)
+            estimates["defaults"] = default_svbsdf(no_delight, calibration)
             if delit is not None:
                 est = estimate_svbsdf(delit, model=sm)
                 estimates |= {"delight + svbsdf, ungated": est, "opaque": est.replace(**opaque)}
