@@ -206,6 +206,29 @@ def test_cli_convert_summary(models, scan_file, tmp_path, capsys):
     assert "illumination" in out and "valid" in out and "denim_scan" in out
 
 
+def test_cli_cutout_cuts_a_sample_on_the_lid_out_and_ships_its_holes(tmp_path, capsys):
+    # the shipped models and calibration: the network's opacity is gated off, the colour evidence ships
+    from opacity_scans import perforated_on_the_lid
+
+    from usdmat import color, imageio
+    from usdmat.metrics import maps
+
+    frame, truth = perforated_on_the_lid(np.random.default_rng(5))
+    path = tmp_path / "lace.png"
+    imageio.write_png(path, color.linear_to_srgb(frame), bits=16, ppi=600)
+    for flag, name in (([], "plain"), (["--cutout"], "cut")):
+        code = main(["convert", str(path), "-o", str(tmp_path / "out"), "--threads", "1", "--name", name,
+                     "--json", "--quiet", "--format", "textures", "--no-preview", *flag])
+        assert code == 0, capsys.readouterr().err
+    capsys.readouterr()
+    plain = json.loads((tmp_path / "out" / "plain" / "report.json").read_text())["extra"]["maps"]["opacity"]
+    cut = json.loads((tmp_path / "out" / "cut" / "report.json").read_text())["extra"]["maps"]["opacity"]
+    assert plain["source"] == "default" and plain["evidence"]["lid_source"] != "margin"
+    assert cut["source"] == "estimated" and cut["evidence"]["lid_source"] == "margin"
+    opacity = imageio.read_image(tmp_path / "out" / "cut" / "textures" / "cut_opacity.png", channels="grey").pixels[..., 0] > 0.5
+    assert maps.jaccard(truth, opacity) >= 0.95
+
+
 def test_cli_failures_exit_non_zero_with_a_message(tmp_path, scan_file, capsys):
     broken_model(tmp_path / "m", "delight", "corrupt")
     svbsdf_model(tmp_path / "m")

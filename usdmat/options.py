@@ -25,6 +25,7 @@ from usdmat.errors import ConfigError, InputError
 __all__ = [
     "GEOMETRIES",
     "ILLUMINATIONS",
+    "IN_KEY_WHEN_SET",
     "NOT_IN_KEY",
     "PROFILES",
     "SHADINGS",
@@ -42,6 +43,9 @@ GEOMETRIES = ("plane", "sphere", "cloth", "roll")
 #: Options that change nothing in the asset, so they stay out of a batch job key: `threads` is parallelism, and
 #: tiled inference equals untiled inference (`usdmat.inference.tiling`), so a new `tile` reconverts nothing.
 NOT_IN_KEY = ("threads", "tile")
+#: Options added after libraries were first keyed: they enter a job key only when set, so that a library converted
+#: before they existed keeps its keys (and is not converted again) while they stay at their default.
+IN_KEY_WHEN_SET = {"cutout": False}
 
 
 def _whole(value, what: str, flag: str) -> None:
@@ -70,6 +74,9 @@ class ConvertOptions:
         Also write every map into ``textures/<name>_maps.exr`` (half float).
     coarse : bool
         Run delighting's multi-scale coarse pass.
+    cutout : bool
+        The sample lies on the lid with bare lid all round it: cut it out along its outline (O = 0 outside) and find
+        its holes against the lid's colour seen around it (`usdmat.inference.opacity.find_holes`, ``find_margin``).
     tile : int or None
         Inference tile edge in pixels (None: `usdmat.inference.tiling.DEFAULT_TILE`, one tile for a small image).
     threads : int or None
@@ -84,6 +91,7 @@ class ConvertOptions:
     max_texture: int | None = None
     exr: bool = False
     coarse: bool = True
+    cutout: bool = False
     tile: int | None = None
     threads: int | None = None
 
@@ -126,5 +134,6 @@ class ConvertOptions:
 
     def key_fields(self) -> dict:
         """The options that go into a batch job key: all but :data:`NOT_IN_KEY`, defaults filled in, so that
-        ``--profile arkit`` and no flag give the same key."""
-        return {k: v for k, v in self.to_dict().items() if k not in NOT_IN_KEY}
+        ``--profile arkit`` and no flag give the same key; those of :data:`IN_KEY_WHEN_SET` only when set."""
+        return {k: v for k, v in self.to_dict().items()
+                if k not in NOT_IN_KEY and not (k in IN_KEY_WHEN_SET and v == IN_KEY_WHEN_SET[k])}

@@ -148,8 +148,8 @@ def convert(path_or_scan, out_dir, *, name=None, options=None, models_dir=None, 
     name : str or None
         Asset name; default from the file name (see :func:`default_name`).
     options : usdmat.options.ConvertOptions or None
-        Every conversion option (ppi, illumination, profile, shading, geometry, max_texture, exr, coarse, tile,
-        threads); None: the defaults.
+        Every conversion option (ppi, illumination, profile, shading, geometry, max_texture, exr, coarse, cutout,
+        tile, threads); None: the defaults.
     models_dir : str, Path or None
         Folder with delight.onnx and svbsdf.onnx (else $USDMAT_MODELS, else the shipped models).
     progress : callable(stage: str, done: int, total: int) or None
@@ -282,7 +282,7 @@ def convert(path_or_scan, out_dir, *, name=None, options=None, models_dir=None, 
     lit_image = scan.image if calibration.svbsdf_needed else None
     with timer.stage("opacity", listed=False):
         # holes show the lid: opacity from the scan's own colour evidence, or why one scan cannot tell
-        holes = find_holes(scan.image)
+        holes = find_holes(scan.image, find_margin=opts.cutout)
     del scan  # the caller's own Scan (if any) is untouched
 
     svbsdf_meta = {"models": {k: v["version"] for k, v in models.items()}}

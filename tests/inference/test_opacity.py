@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from opacity_scans import on_the_lid, perforated, perforated_on_the_lid
 from scipy import ndimage
 
 from usdmat.inference.opacity import find_holes
@@ -13,24 +14,6 @@ from usdmat.synth import SynthConfig, render_sample
 from usdmat.synth.config import ScannerConfig
 
 WHITE_LID = SynthConfig(scanner=ScannerConfig(backing_probabilities=(("white", 1.0),)))
-
-
-def perforated(rng, shape=(192, 224), pitch=24, radius=6.5, lid=0.8, cloth=(0.55, 0.12, 0.08), noise=0.004):
-    """A woven-looking red cloth with a staggered lattice of round holes over a white lid, scanned: the lid darker
-    on one side of each hole (the sheet's shadow), optics blur, sensor noise. Linear (H, W, 3) and the holes."""
-    h, w = shape
-    y, x = np.mgrid[0:h, 0:w].astype(np.float32)
-    v = y / pitch
-    u = x / pitch + 0.5 * (np.floor(v) % 2)
-    dy, dx = (v - np.floor(v) - 0.5) * pitch, (u - np.round(u)) * pitch
-    holes = dx * dx + dy * dy < radius * radius
-    weave = 1 + 0.2 * np.sin(x * 1.9) + 0.2 * np.sin(y * 1.7) + 0.1 * ndimage.gaussian_filter(rng.standard_normal(shape), 1)
-    img = np.stack([np.float32(c) * weave for c in cloth], axis=-1)
-    shadow = 1 - 0.3 * np.clip((dy + radius) / (2 * radius), 0, 1) ** 3  # darker toward the lamp's far side
-    img[holes] = (lid * shadow[holes])[:, None]
-    img = np.stack([ndimage.gaussian_filter(img[..., c], 0.6) for c in range(3)], axis=-1)
-    img += rng.normal(0, noise, img.shape)
-    return np.clip(img, 0, 1).astype(np.float32), holes
 
 
 def test_perforated_sample_gets_its_holes(rng):
@@ -94,3 +77,52 @@ def test_what_ships_follows_the_held_out_measurement(rng):
     kept, entry = apply_evidence(Svbsdf.from_maps(paper, ppi=600), find_holes(paper, lid_colour=(0.8,) * 3), off,
                                  prov)
     assert kept.opacity.all() and "not identifiable" in entry["reason"] and not entry["evidence"]["identifiable"]
+
+
+def test_a_sample_on_the_lid_is_cut_out_and_its_holes_found(rng):
+    from usdmat.inference.confidence import MapGate
+    from usdmat.inference.opacity import apply_evidence
+    from usdmat.material import Svbsdf
+
+    frame, truth = perforated_on_the_lid(rng)
+    ev = find_holes(frame, find_margin=True)
+    assert ev.identifiable and ev.lid_source == "margin" and "cut out along its outline" in ev.reason
+    assert maps.jaccard(truth, ev.opacity) >= 0.95
+    # without the outline search the lid is inferred from the scan, which does not ship
+    assert find_holes(frame).lid_source == "scan"
+    off = MapGate(0.0, reason="network not calibrated")
+    prov = {"source": "default", "confidence": 0.0, "reason": "network not calibrated"}
+    shipped, entry = apply_evidence(Svbsdf.from_maps(frame, ppi=600), ev, off, prov)
+    assert entry["source"] == "estimated" and maps.jaccard(truth, shipped.opacity) >= 0.95
+
+
+def test_a_pale_sheet_on_a_white_lid_ships_its_outline_alone(rng):
+    # a textured sheet as bright as the lid in places: holes cannot be told from it by colour, its outline can
+    sheet = 0.6 * (1 + 0.8 * ndimage.gaussian_filter(rng.standard_normal((120, 140)), 1.5))
+    sheet = np.clip(np.repeat(sheet[..., None], 3, -1), 0, 1).astype(np.float32)
+    frame = on_the_lid(rng, sheet, lid=0.8)
+    ev = find_holes(frame, find_margin=True)
+    truth = np.zeros(frame.shape[:2], bool)
+    truth[40:-40, 40:-40] = True
+    assert ev.identifiable and ev.lid_source == "margin" and "holes inside it not sought" in ev.reason
+    assert maps.jaccard(truth, ev.opacity) >= 0.95
+
+
+def test_an_outline_that_leaves_sample_outside_is_not_cut(rng):
+    # a faint sheet on a white lid, outlined only by a coloured patch in it: the textured sheet outside the patch
+    # is not bare lid, so nothing is cut out
+    sheet = 0.78 * (1 + 0.08 * ndimage.gaussian_filter(rng.standard_normal((120, 140)), 1.0))
+    sheet = np.clip(np.repeat(sheet[..., None], 3, -1), 0, 1).astype(np.float32)
+    sheet[40:60, 50:70] = (0.78, 0.6, 0.5)
+    ev = find_holes(on_the_lid(rng, sheet, lid=0.8), find_margin=True)
+    assert ev.lid_source != "margin"
+
+
+def test_the_outline_is_sought_only_when_asked(rng):
+    # a uniform sheet filling the frame with a darker patch: its edge could pass for bare lid, so without the
+    # caller's word (find_margin, `usdmat convert --cutout`) no outline is sought and nothing is cut
+    sheet = 0.5 * (1 + 0.06 * ndimage.gaussian_filter(rng.standard_normal((160, 160)), 1.0))
+    img = np.clip(np.repeat(sheet[..., None], 3, -1), 0, 1).astype(np.float32)
+    img[50:110, 50:110] *= 0.5
+    ev = find_holes(img)
+    assert ev.lid_source != "margin" and ev.opacity.all()

@@ -64,6 +64,8 @@ def test_the_job_key_holds_the_options_it_held_before_convert_options():
     assert ConvertOptions().key_fields() == {"ppi": None, "illumination": "auto", "profile": "arkit",
                                              "shading": "openpbr", "geometry": "plane", "max_texture": None,
                                              "exr": False, "coarse": True}
+    # an option added later enters the key only when set
+    assert ConvertOptions(cutout=True).key_fields() == {**ConvertOptions().key_fields(), "cutout": True}
 
 def test_plan_skips_only_assets_stamped_with_the_same_key(tmp_path):
     lib = tmp_path / "lib"

@@ -26,6 +26,8 @@ _HELP = {
     "exr": "also write the maps as one half-float OpenEXR",
     "coarse": "skip delighting's multi-scale coarse pass (large-scale shading stays in the albedo)",
     "threads": "inference threads (default: every CPU this process may use)",
+    "cutout": "the sample lies on the lid with bare lid all round it: cut it out along its outline (transparent "
+              "outside) and find its holes against the lid's colour",
 }
 
 
@@ -74,8 +76,8 @@ def add_option_arguments(parser, names) -> None:
             parser.add_argument("--ppi", type=positive_float, help=_HELP[name])
         elif name in ("max_texture", "threads"):
             parser.add_argument(f"--{name.replace('_', '-')}", type=positive_int, metavar="N", help=_HELP[name])
-        elif name == "exr":
-            parser.add_argument("--exr", action="store_true", help=_HELP[name])
+        elif name in ("exr", "cutout"):
+            parser.add_argument(f"--{name}", action="store_true", help=_HELP[name])
         elif name == "coarse":
             parser.add_argument("--no-coarse", action="store_true", help=_HELP[name])
         else:

@@ -15,7 +15,8 @@ EXAMPLE = """usdmat batch scans/ more/*.tif -o library/ --workers 2
 usdmat batch 'scans/**/*.tif' -o /shared/library --scheduler tcp://10.0.0.5:8786
 usdmat batch scans/ -o library/ --json > batch.json   # rerun: finished scans are skipped
 python -m http.server -d library/   # then open http://localhost:8000/ (or open library/index.html directly)"""
-OPTIONS = ("ppi", "illumination", "profile", "shading", "geometry", "max_texture", "exr", "coarse")
+OPTIONS = ("ppi", "illumination", "profile", "shading", "geometry", "max_texture", "exr", "cutout",
+           "coarse")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -29,7 +29,8 @@ usdmat convert s0.tif s90.tif s180.tif s270.tif -o out/ --name leaf      # turne
 usdmat convert s0.tif -o out/ --black-backing s0_black.tif               # measured opacity + transmittance
 usdmat convert s0.tif -o out/ --backlit lit.tif --backlit-empty empty.tif
 usdmat convert scans/leaf.set.json -o out/                             # a set made by `usdmat scan --turns 4`"""
-OPTIONS = ("ppi", "illumination", "profile", "shading", "geometry", "max_texture", "exr", "threads", "coarse")
+OPTIONS = ("ppi", "illumination", "profile", "shading", "geometry", "max_texture", "exr", "cutout", "threads",
+           "coarse")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

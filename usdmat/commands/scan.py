@@ -39,7 +39,7 @@ usdmat scan -o out/ --device test --ppi 100 --sane-option='--test-picture=Color 
 usdmat scan -o scans/ --name leaf --ppi 1200 --turns 4 --black-backing   # guided: 5 scans + scans/leaf.set.json
 usdmat scan -o scans/ --name film --turns 4 --backlit --backlit-empty --convert --lamp-side top
 usdmat convert scans/leaf.set.json -o out/                               # convert a captured set again"""
-OPTIONS = ("illumination", "profile", "shading", "geometry", "max_texture", "exr", "threads")
+OPTIONS = ("illumination", "profile", "shading", "geometry", "max_texture", "exr", "cutout", "threads")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

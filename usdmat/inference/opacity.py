@@ -29,6 +29,7 @@ from usdmat.color import linear_to_srgb
 __all__ = [
     "COVER_LIMIT",
     "LID_BRIGHT",
+    "MARGIN_FLAT_MIN",
     "MIN_HOLES",
     "NEUTRAL_CHROMA",
     "NOISE_MAX",
@@ -56,6 +57,9 @@ LID_BRIGHT = 0.8
 SHIP_SCAN_LID = False
 SCAN_LID_HELD_OUT = ("a lid inferred from the scan itself lost to O = 1 on a held-out set (real textures: 0.972 vs "
                      "1.000 mean Jaccard, white patches taken for lid in 3 of 24 scans)")
+#: smallest share of flat (lid-like) pixels outside a found outline: 0.97-1.0 around the turned-set samples, 0.66
+#: where a faintly textured white sheet on a white lid was outlined only by a coloured patch in it
+MARGIN_FLAT_MIN = 0.9
 #: fewest separate holes that make a lid inferred from the scan believable (perforations and nets repeat)
 MIN_HOLES = 4
 #: largest noise (sRGB, local spread of the flattest pixels) of a scan with a bare-lid region in it
@@ -81,7 +85,7 @@ class HoleEvidence:
     lid_colour : tuple of 3 float (sRGB) or None
     lid_source : "margin" | "given" | "scan" | None
     noise : float, the scan's noise (sRGB units, local standard deviation of a flat region)
-    hole_fraction : float, share of pixels taken for holes
+    hole_fraction : float, share of pixels taken for holes (of the sample's outline, when one was found)
     overlap : float, share of material pixels with the lid's colour
     """
 
@@ -146,7 +150,8 @@ def _settle_edges(srgb: np.ndarray, holes: np.ndarray, size: int = 7) -> np.ndar
     return holes | (ring & has_lid & has_mat & (alpha >= 0.5))
 
 
-def find_holes(image: np.ndarray, *, lid_pixels: np.ndarray | None = None, lid_colour=None) -> HoleEvidence:
+def find_holes(image: np.ndarray, *, lid_pixels: np.ndarray | None = None, lid_colour=None,
+               find_margin: bool = False) -> HoleEvidence:
     """Find the holes of a scan from colour evidence, or say why one scan cannot.
 
     Parameters
@@ -154,6 +159,12 @@ def find_holes(image: np.ndarray, *, lid_pixels: np.ndarray | None = None, lid_c
     image : (H, W, 3) float32, linear, [0, 1]: the directional (or diffuse) scan
     lid_pixels : (H, W) bool or None, pixels known to show the lid (the frame's margin outside the sample)
     lid_colour : 3 floats, linear, or None: the lid's colour (a scanner profile's)
+    find_margin : bool, when neither is given: the caller says the sample lies on the lid with bare lid around it.
+        Its outline against the frame's edge is sought (`usdmat.measure.proxy.silhouette`); found, and with flat,
+        lid-like pixels outside it, the sample is cut out along it (O = 0 outside) and holes inside it are sought
+        against the colour of the lid around it. Where those holes cannot be told from material (a white lace on a
+        white lid), the cut-out alone ships, with the reason. Not the default: a frame-filling sheet with a uniform
+        edge and a distinct patch would be cut down to the patch
 
     Returns
     -------
@@ -171,15 +182,48 @@ def find_holes(image: np.ndarray, *, lid_pixels: np.ndarray | None = None, lid_c
     # material, which only makes the texture test more permissive and leaves the decision to the checks below)
     noise = max(float(np.percentile(texture, 2)), 1e-3)
 
+    def upsampled(mask):
+        if factor > 1:
+            mask = np.repeat(np.repeat(mask, factor, axis=0), factor, axis=1)
+        return mask[: full[0], : full[1]]
+
+    outline = None
+    if find_margin and lid_pixels is None and lid_colour is None:
+        from usdmat.measure.proxy import silhouette
+
+        outline = silhouette(work)
+        # what the outline cuts away must look like bare lid: flat (a found outline that leaves textured sample
+        # outside it is a part of the sample, not all of it)
+        if outline is not None and (texture[~outline] <= _K_TEXTURE * noise).mean() < MARGIN_FLAT_MIN:
+            outline = None
+        if outline is not None:
+            # the outline's texture test reaches a few pixels onto the lid: its rim goes to whichever it looks like
+            cut = ~outline
+            for _ in range(2):
+                cut = _settle_edges(srgb, cut)
+            outline = ~cut
+
     def result(opacity, identifiable, reason, lid=None, source=None, frac=0.0, overlap=0.0):
+        if outline is not None and opacity is ones:
+            # the holes inside are not identifiable, the outline is: the cut-out ships alone
+            opacity = upsampled(outline)
+            reason = (f"estimated from the sample's outline against the lid around it ({100 * (1 - outline.mean()):.1f}% "
+                      f"of the scan cut away); holes inside it not sought: {reason}")
+            identifiable, source = True, "margin"
         return HoleEvidence(opacity=opacity, identifiable=identifiable, reason=reason,
                             lid_colour=None if lid is None else tuple(float(v) for v in lid), lid_source=source,
                             noise=noise, hole_fraction=frac, overlap=overlap)
 
     ones = np.ones(full, bool)
     flat = texture <= _K_TEXTURE * noise
+    if outline is not None:
+        # the lid's colour from the bare lid around the sample, clear of the rim's shadow and blur
+        lid_pixels = ~ndimage.binary_dilation(outline, iterations=3)
+        factor_of_mask = 1
+    else:
+        factor_of_mask = factor
     if lid_pixels is not None:
-        mask = np.asarray(lid_pixels, bool)[::factor, ::factor][: colour.shape[0], : colour.shape[1]]
+        mask = np.asarray(lid_pixels, bool)[::factor_of_mask, ::factor_of_mask][: colour.shape[0], : colour.shape[1]]
         if mask.sum() < _MIN_HOLE_PX:
             return result(ones, False, "opacity default (O = 1): the lid margin given holds too few pixels")
         lid = np.median(colour[mask], axis=0)
@@ -217,6 +261,10 @@ def find_holes(image: np.ndarray, *, lid_pixels: np.ndarray | None = None, lid_c
     if holes.any():
         holes = _settle_edges(srgb, holes)
     frac = float(holes.mean())
+    if outline is not None:
+        # outside the outline is lid by construction: the holes of the sample are what lies inside it
+        holes |= ~outline
+        frac = float(holes[outline].mean())
     material = ~ndimage.binary_dilation(holes, iterations=2)
     # separability: material of the lid's hue (at any brightness: shadows and shading change brightness only)
     overlap = float(lid_hue[material].mean()) if material.any() else 1.0
@@ -245,9 +293,11 @@ def find_holes(image: np.ndarray, *, lid_pixels: np.ndarray | None = None, lid_c
                       lid, source, frac, overlap)
     if not holes.any():
         return result(ones, True, "opacity default (O = 1): no pixel matches the lid", lid, source, 0.0, overlap)
-    if factor > 1:
-        holes = np.repeat(np.repeat(holes, factor, axis=0), factor, axis=1)[: full[0], : full[1]]
-    return result(~holes, True, f"estimated from colour evidence: {100 * frac:.2f}% of the scan shows the lid "
+    where = "of the scan"
+    if outline is not None:
+        where = f"of the sample (cut out along its outline, {100 * (1 - outline.mean()):.1f}% of the scan)"
+    holes = upsampled(holes)
+    return result(~holes, True, f"estimated from colour evidence: {100 * frac:.2f}% {where} shows the lid "
                   f"({source}); {100 * overlap:.1f}% of the material has its colour", lid, source, frac, overlap)
 
 
