@@ -98,6 +98,47 @@ def test_height_integrates_back():
     assert np.corrcoef(z.ravel(), height.ravel())[0, 1] > 0.999
 
 
+def test_height_in_place_matches_the_plain_formula_and_keeps_its_input():
+    """The slopes are built in place (memory at 22 MP): bit for bit what the plain expressions give, on both the
+    mirrored (small) and the unmirrored path, and the caller's normals and region are left as they were."""
+    import scipy.fft as sfft
+
+    from usdmat.measure import height as height_mod
+
+    rng = np.random.default_rng(3)
+    normal = rng.normal(size=(40, 56, 3)).astype(np.float32)
+    normal[..., 2] = np.abs(normal[..., 2]) + 0.05
+    normal /= np.linalg.norm(normal, axis=-1, keepdims=True)
+    region = rng.random((40, 56)) > 0.2
+    before = normal.copy(), region.copy()
+    for mirror_max in (height_mod.MIRROR_MAX_PIXELS, 0):
+        k = 2 if normal.shape[0] * normal.shape[1] <= mirror_max else 1
+        nz = np.maximum(normal[..., 2], 1e-3)
+        p = np.where(region, np.clip(-normal[..., 0] / nz, -5.0, 5.0) * np.float32(1e-4), 0.0).astype(np.float32)
+        q = np.where(region, np.clip(normal[..., 1] / nz, -5.0, 5.0) * np.float32(1e-4), 0.0).astype(np.float32)
+        if k == 2:
+            p = np.block([[p, -p[:, ::-1]], [p[::-1], -p[::-1, ::-1]]])
+            q = np.block([[q, q[:, ::-1]], [-q[::-1], -q[::-1, ::-1]]])
+        h, w = normal.shape[:2]
+        fy = sfft.fftfreq(k * h).astype(np.float32)[:, None] * np.float32(2 * np.pi)
+        fx = sfft.rfftfreq(k * w).astype(np.float32)[None, :] * np.float32(2 * np.pi)
+        denom = fx * fx + fy * fy
+        denom[0, 0] = 1.0
+        zf = (sfft.rfft2(p, workers=-1) * (-1j * fx) + sfft.rfft2(q, workers=-1) * (-1j * fy)) / denom
+        zf[0, 0] = 0.0
+        ref = sfft.irfft2(zf, s=(k * h, k * w), workers=-1)[:h, :w].astype(np.float32)
+        ref -= ref[region].max()
+        ref[~region] = 0.0
+        old = height_mod.MIRROR_MAX_PIXELS
+        height_mod.MIRROR_MAX_PIXELS = mirror_max
+        try:
+            z = integrate_normals(normal, 1e-4, region=region)
+        finally:
+            height_mod.MIRROR_MAX_PIXELS = old
+        np.testing.assert_array_equal(z, ref)
+        assert np.array_equal(normal, before[0]) and np.array_equal(region, before[1])
+
+
 def test_lamp_incidence_defaults_by_sensor():
     assert resolve_lamp(device={"sensor": "CCD"}, side="left").incidence_deg == 45.0
     lamp = resolve_lamp(device={"sensor": "CIS"}, side="left")

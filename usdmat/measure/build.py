@@ -212,7 +212,11 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
         photometric = None
         gloss = None
     notify("photometric", 1)
-    del images, valid
+    # what the rest needs of the fit is its albedo and normals (filled in place) and the measured masks: the fit's
+    # other per-pixel arrays and the resampled scans' buffers go now, before the fill and the height integration
+    # (at 22 MP they are 0.4 GB)
+    partial = ps is not None and ps.partial
+    del images, valid, ps
 
     fill = region & ~measured
     fill_albedo = region & ~albedo_measured
@@ -232,15 +236,18 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
             albedo[fill_albedo] = np.clip(ref.image[fill_albedo], 0.0, 1.0)
             normal[fill] = (0.0, 0.0, 1.0)
             fallback = "scan 0 itself with a flat normal"
-    if not lamp_known and ps is not None:
+    if not lamp_known and len(turned) > 1:
         if est is not None:
             normal[...] = est.normal
         else:
             normal[...] = (0.0, 0.0, 1.0)
     normal[~region] = (0.0, 0.0, 1.0)
-    normal[..., 2] = np.maximum(normal[..., 2], 0.0)
-    normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-6)
-    albedo = np.clip(albedo, 0.0, 1.0)
+    # in place and band by band: full-size temporaries of a (H, W, 3) map are 0.27 GB each at 22 MP
+    np.maximum(normal[..., 2], 0.0, out=normal[..., 2])
+    for r0 in range(0, shape[0], 256):
+        band = normal[r0:r0 + 256]
+        band /= np.maximum(np.linalg.norm(band, axis=-1, keepdims=True), 1e-6)
+    np.clip(albedo, 0.0, 1.0, out=albedo)
     share = float(measured.sum()) / max(int(region.sum()), 1)
     albedo_share = float(albedo_measured.sum()) / max(int(region.sum()), 1)
     if share > 0:
@@ -252,7 +259,7 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
         albedo_src = "measured" if albedo_share > 0 else ("estimated" if est is not None else "default")
         maps = {"albedo": _map_record(albedo_src, albedo_share, why_albedo),
                 "normal": _map_record("measured", share, why + ("; two scans measure the tilt along the lamp's "
-                                                                "axis only" if ps is not None and ps.partial else ""))}
+                                                                "axis only" if partial else ""))}
         if not lamp_known:
             maps["normal"] = _map_record("estimated" if est is not None else "default", 0.0,
                                          "the lamp's side is unknown (no --lamp-side, none in the scanner profile, "
@@ -313,7 +320,7 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
         "maps": maps,
         "options": {k: getattr(opts, k) for k in opts.__dataclass_fields__},
     }
-    svbsdf = Svbsdf(albedo=albedo, normal=normal.astype(np.float32), roughness=roughness, specular=specular,
+    svbsdf = Svbsdf(albedo=albedo, normal=normal, roughness=roughness, specular=specular,
                     transmittance=transmittance, opacity=region, texel_size=ref.texel_size,
                     metadata={"measured": {k: v["source"] for k, v in maps.items()}})
     return Measurement(svbsdf, height, measured, report)

@@ -34,11 +34,19 @@ def integrate_normals(normal: np.ndarray, texel_size: float, *, region: np.ndarr
     n = np.asarray(normal, np.float32)
     nz = np.maximum(n[..., 2], 1e-3)
     # n ∝ (-dh/dcol, dh/drow, 1) (see usdmat.synth.materials.normals_from_height)
-    p = np.clip(-n[..., 0] / nz, -max_slope, max_slope) * np.float32(texel_size)  # dh per column
-    q = np.clip(n[..., 1] / nz, -max_slope, max_slope) * np.float32(texel_size)  # dh per row
+    # in place: each (H, W) temporary is 88 MB at 22 MP
+    p = np.divide(n[..., 0], nz)  # dh per column: -n_x / n_z
+    np.negative(p, out=p)
+    q = np.divide(n[..., 1], nz)  # dh per row
+    for d in (p, q):
+        np.clip(d, -max_slope, max_slope, out=d)
+        d *= np.float32(texel_size)
+    del nz
     if region is not None:
-        p = np.where(region, p, 0.0).astype(np.float32)
-        q = np.where(region, q, 0.0).astype(np.float32)
+        outside = ~np.asarray(region, bool)
+        p[outside] = 0.0
+        q[outside] = 0.0
+        del outside
     h, w = p.shape
     k = 2 if h * w <= MIRROR_MAX_PIXELS else 1
     if k == 2:
