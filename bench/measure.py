@@ -147,14 +147,14 @@ def run_turned(count, size, turns, *, lamp_known=True, networks=None, backings=F
         row["lamp_side_ok"] = m.report["lamp"]["azimuth_deg"] == {"right": 0, "top": 90, "left": 180,
                                                                     "bottom": 270}[side]
         if backings:
-            from usdmat.measure.backing import backlit, transmittance_from
+            from usdmat.measure.backing import backlit, measure_transmittance
 
             t_truth = np.where(mask, truth.transmittance, 0.0)
             row["jaccard_2b"] = jaccard(mask, m.svbsdf.opacity)
             row["t_l1_2b"] = float(np.abs(m.svbsdf.transmittance - t_truth).mean())
             lit = backlit(srgb_to_linear(ts.backlit), srgb_to_linear(ts.backlit_empty))
             row["jaccard_bl"] = jaccard(mask, lit.opacity)
-            t_bl = transmittance_from(lit.transmitted, m.svbsdf.albedo, lit.opacity & m.svbsdf.opacity)
+            t_bl = measure_transmittance(lit, m.svbsdf.albedo, lit.opacity & m.svbsdf.opacity)
             row["t_l1_bl"] = float(np.abs(t_bl - t_truth).mean())
         rows.append(row)
         print(f"  set {i + 1}/{count} ({row['family']}): {row['seconds']:.1f} s", file=sys.stderr, flush=True)

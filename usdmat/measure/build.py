@@ -112,7 +112,7 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
     InputError
         A set whose scans do not match each other (see `register` and `ScanSet`).
     """
-    from usdmat.measure.backing import backlit, transmittance_from, two_backings
+    from usdmat.measure.backing import backlit, measure_transmittance, two_backings
     from usdmat.measure.gloss import fit_gloss
     from usdmat.measure.height import integrate_normals
     from usdmat.measure.lamp import lamp_directions, resolve_lamp
@@ -294,8 +294,10 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
 
     if transmission is not None or backing is not None:
         src = transmission if transmission is not None else backing
-        transmittance = transmittance_from(src.transmitted, albedo, region)
-        maps["transmittance"] = _map_record("measured", 1.0, f"light crossing the sheet ({src.method})")
+        transmittance = measure_transmittance(src, albedo, region)
+        maps["transmittance"] = _map_record("measured", 1.0, f"light crossing the sheet ({src.method}), fitted over "
+                                                             "the sheet's interior (holes' edges and pinholes take "
+                                                             "their neighbours' value)")
     elif est is not None:
         transmittance = np.where(region, est.transmittance, 0.0).astype(np.float32)
         maps["transmittance"] = _map_record("estimated", 0.0, "no black backing or backlit scan: single-scan "
