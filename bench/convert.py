@@ -16,7 +16,14 @@ Models: the shipped `usdmat/models/*.onnx` when both exist, else fixture U-Nets 
 (tests/onnx_fixtures.py: 3 levels, 16-128 channels, ~0.47 M parameters). The scan is generated in a temporary
 folder and deleted afterwards. The conversion runs in a child process so that its peak RSS is its own.
 
-    python bench/convert.py [--size 4724] [--threads 2] [--tile N] [--timeout 900]
+The shipped calibration (`usdmat/models/calibration.json`) decides which maps are estimated, and it may skip M_BSDF
+altogether (only the heads of maps that ship run). `--force-svbsdf` copies the models into the temporary folder
+beside an identity calibration (every map at full weight, `usdmat.inference.confidence.Calibration.identity`), so
+both networks and all five M_BSDF heads run whatever the gates say: the cost of a release whose M_BSDF earns all its
+gates. `--force-svbsdf roughness,specular` trusts only those M_BSDF maps (the others at weight 0, the albedo at 1).
+The shipped folder is never written.
+
+    python bench/convert.py [--size 4724] [--threads 2] [--tile N] [--timeout 900] [--force-svbsdf [MAPS]]
 """
 
 from __future__ import annotations
@@ -75,11 +82,47 @@ def models_dir(tmp: Path) -> tuple[Path, str]:
     return folder, "fixture U-Nets (tests/onnx_fixtures.py, base 16, depth 3, 2 convs/level; no shipped models)"
 
 
+def force_maps(folder: Path, tmp: Path, maps: str = "all") -> Path:
+    """A copy of the models in `folder` under `tmp` beside an identity calibration for exactly those files.
+
+    `maps`: "all", or comma-separated M_BSDF map names that keep weight 1 (the other M_BSDF maps get 0).
+
+    A calibration is looked for beside the (resolved) svbsdf model and only applies to the files whose sha256 it
+    records, so the models are copied rather than linked, and the calibration names the copies' hashes.
+    """
+    import shutil
+
+    from usdmat.hashing import file_sha256
+    from usdmat.inference.confidence import CALIBRATION_FILE, MAP_NAMES, Calibration
+    from usdmat.inference.registry import KINDS
+
+    forced = tmp / "models-forced"
+    forced.mkdir()
+    hashes = {}
+    for kind, file_name in KINDS.items():
+        shutil.copyfile(folder / file_name, forced / file_name)
+        hashes[kind] = file_sha256(forced / file_name)
+    calibration = Calibration.identity("bench/convert.py --force-svbsdf: every network runs")
+    doc = calibration.to_json()
+    doc["models"] = hashes
+    if maps != "all":
+        trusted = {m.strip() for m in maps.split(",") if m.strip()}
+        unknown = sorted(trusted - set(MAP_NAMES))
+        if unknown:
+            raise SystemExit(f"--force-svbsdf: unknown map(s) {unknown}; choose from {list(MAP_NAMES)}")
+        for name in MAP_NAMES:
+            if name != "albedo" and name not in trusted:
+                doc["maps"][name]["weight"] = 0.0
+    (forced / CALIBRATION_FILE).write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
+    return forced
+
+
 # --------------------------------------------------------------------------- child: the conversion
 
 
 def child(args) -> None:
     import resource
+    import threading
 
     import psutil
 
@@ -88,29 +131,50 @@ def child(args) -> None:
     proc = psutil.Process()
     peak = [proc.memory_info().rss]
     tiles = {}
+    current = ["models"]
+    stage_peaks: dict[str, int] = {}
 
     def progress(stage, done, total):
         peak[0] = max(peak[0], proc.memory_info().rss)  # sampled per tile, ru_maxrss below is the true peak
         tiles[stage] = total
+        current[0] = stage
 
+    stop = threading.Event()
+
+    def sample():
+        # which stage the memory peaks in (sampled every 50 ms, so it can miss a short spike that ru_maxrss sees)
+        while not stop.wait(0.05):
+            rss = proc.memory_info().rss
+            stage_peaks[current[0]] = max(stage_peaks.get(current[0], 0), rss)
+
+    sampler = threading.Thread(target=sample, daemon=True)
+    sampler.start()
     t0 = time.perf_counter()
     report = convert(args.scan, args.out, threads=args.threads, models_dir=args.models, tile=args.tile,
                      progress=progress)
     wall = time.perf_counter() - t0
+    stop.set()
+    sampler.join()
     ru = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # kB on Linux
     print(json.dumps({"wall": wall, "timings": report.timings, "peak_rss": max(ru, peak[0]), "tiles": tiles,
-                      "ok": report.ok, "extra": report.to_json()["extra"]}))
+                      "stage_peaks": stage_peaks, "ok": report.ok, "extra": report.to_json()["extra"]}))
 
 
 # --------------------------------------------------------------------------- FLOPs and the floor
 
 
-def conv_macs(model_path: Path, tile_shape) -> int:
-    """Multiply-accumulates of every Conv for one (1, C, th, tw) input, from ONNX shape inference."""
+def conv_macs(model_path: Path, tile_shape, outputs=None) -> int:
+    """Multiply-accumulates of every Conv for one (1, C, th, tw) input, from ONNX shape inference.
+
+    `outputs`: count only the nodes these graph outputs need (the heads that ran), as the runtime prunes them.
+    """
     import onnx
     from onnx import numpy_helper, shape_inference
 
-    model = onnx.load(str(model_path))
+    from usdmat.inference.session import pruned_model_bytes
+
+    model = (onnx.load(str(model_path)) if outputs is None
+             else onnx.load_from_string(pruned_model_bytes(model_path, outputs)))
     dims = model.graph.input[0].type.tensor_type.shape.dim
     dims[0].dim_value, dims[2].dim_value, dims[3].dim_value = 1, int(tile_shape[0]), int(tile_shape[1])
     model = shape_inference.infer_shapes(model)
@@ -286,6 +350,10 @@ def main(argv=None) -> int:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--tile", type=int, default=None, help="inference tile edge (default: the library's)")
     parser.add_argument("--timeout", type=float, default=900.0, help="time box of the conversion, seconds")
+    parser.add_argument("--force-svbsdf", nargs="?", const="all", default=None, metavar="MAPS",
+                        help="run every network and map whatever the shipped calibration gates (an identity "
+                             "calibration beside a temporary copy of the models); with MAPS (comma-separated, "
+                             "e.g. roughness,specular) only those M_BSDF maps are trusted")
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--scan", help=argparse.SUPPRESS)
     parser.add_argument("--out", help=argparse.SUPPRESS)
@@ -302,6 +370,10 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="usdmat-bench-") as tmp_name:
         tmp = Path(tmp_name)
         folder, which = models_dir(tmp)
+        if args.force_svbsdf:
+            folder = force_maps(folder, tmp, args.force_svbsdf)
+            which += (f"; forced calibration (--force-svbsdf {args.force_svbsdf}: the albedo and "
+                      f"{'every M_BSDF map' if args.force_svbsdf == 'all' else args.force_svbsdf} at weight 1)")
         print(f"models: {which}")
         print(f"machine: {os.cpu_count()} CPUs, load average {_load()} (1/5/15 min) before the conversion")
         scan = tmp / "scan_1200ppi.tif"
@@ -331,7 +403,7 @@ def main(argv=None) -> int:
         print(f"\nconversion on {args.threads} threads: {res['wall']:.1f} s wall, asset valid: {res['ok']}; "
               f"load average {_load()} after it (other work on this machine slows every stage)")
         for key in ("models", "read", "delight.encode", "delight.fine", "delight.coarse", "delight.decode",
-                    "delight", "svbsdf.encode", "svbsdf.network", "svbsdf.decode", "svbsdf", "export"):
+                    "delight", "opacity", "svbsdf.stack", "svbsdf.encode", "svbsdf.network", "svbsdf.decode", "svbsdf", "export"):
             if key in t:
                 print(f"  {key:<16} {t[key]:8.2f} s")
         export_steps = {k: v for k, v in t.items() if k.startswith("export.")}
@@ -339,6 +411,7 @@ def main(argv=None) -> int:
         print(f"  tiles            {res['tiles']}")
         peak_gb = res["peak_rss"] / 1e9
         print(f"peak RSS: {peak_gb:.2f} GB; throughput {mp / res['wall']:.3f} MP/s end to end")
+        print("  sampled peak per stage: " + ", ".join(f"{k} {v / 1e9:.2f} GB" for k, v in res["stage_peaks"].items()))
 
         # FLOPs per pass, with the same tile plans the conversion used
         shape = (args.size, args.size)
@@ -354,9 +427,16 @@ def main(argv=None) -> int:
                 factor, _ = coarse_factor_for(args.ppi, info.ppi_range, shape, info.receptive_field)
                 if factor > 1:
                     plans.append((f"coarse 1/{factor}", (-(-shape[0] // factor), -(-shape[1] // factor))))
+            heads = None
+            if kind == "svbsdf":
+                from usdmat.inference.svbsdf import MAP_OUTPUTS
+
+                ran = res["extra"]["svbsdf"].get("svbsdf_maps", list(MAP_OUTPUTS))
+                heads = [MAP_OUTPUTS[m] for m in MAP_OUTPUTS if m in ran]
+                print(f"  svbsdf heads run: {', '.join(heads)}")
             for label, pshape in plans:
                 plan = plan_for_model(pshape, info, tile=args.tile)  # the layout `infer` uses
-                flops = 2.0 * conv_macs(Path(info.path), plan.tile_shape) * plan.count
+                flops = 2.0 * conv_macs(Path(info.path), plan.tile_shape, heads) * plan.count
                 total_flops += flops
                 passes.append((kind, label, plan, flops))
                 halo = plan.rows.halo

@@ -202,7 +202,7 @@ def convert(path_or_scan, out_dir, *, name=None, options=None, models_dir=None, 
     from usdmat.inference.opacity import apply_evidence, find_holes
     from usdmat.inference.registry import load_model
     from usdmat.inference.session import choose_providers, default_threads
-    from usdmat.inference.svbsdf import estimate_svbsdf
+    from usdmat.inference.svbsdf import estimate_svbsdf, stack_input
     from usdmat.measure import convert as measured_step
 
     started = time.time()
@@ -278,19 +278,24 @@ def convert(path_or_scan, out_dir, *, name=None, options=None, models_dir=None, 
                    "metadata": dict(scan.metadata)}
     scan0 = scan if measuring else None
     # M_BSDF sees the scan beside the delit image (its highlights are the gloss cue); a diffuse scan stands in
-    # for itself. Kept only when M_BSDF runs: a 22 MP scan is 270 MB
-    lit_image = scan.image if calibration.svbsdf_needed else None
+    # for itself. Stacked in half precision now, so that the float32 scan (270 MB at 22 MP) is gone before the
+    # network pass; only the heads of maps that ship run
+    svbsdf_maps = calibration.svbsdf_maps
+    svbsdf_input = None
+    if svbsdf_maps:
+        with timer.stage("svbsdf.stack", listed=False):
+            svbsdf_input = stack_input(delit, scan)
     with timer.stage("opacity", listed=False):
         # holes show the lid: opacity from the scan's own colour evidence, or why one scan cannot tell
         holes = find_holes(scan.image, find_margin=opts.cutout)
     del scan  # the caller's own Scan (if any) is untouched
 
     svbsdf_meta = {"models": {k: v["version"] for k, v in models.items()}}
-    with timer.stage("svbsdf", listed=calibration.svbsdf_needed):
-        if calibration.svbsdf_needed:
-            svbsdf = estimate_svbsdf(delit, lit_image, model=svbsdf_model, tile=opts.tile, progress=progress,
-                                     metadata=svbsdf_meta)
-            del lit_image
+    with timer.stage("svbsdf", listed=bool(svbsdf_maps)):
+        if svbsdf_maps:
+            svbsdf = estimate_svbsdf(delit, svbsdf_input, model=svbsdf_model, tile=opts.tile, progress=progress,
+                                     metadata=svbsdf_meta, maps=svbsdf_maps)
+            del svbsdf_input
             svbsdf = gate_svbsdf(svbsdf, calibration)
         else:
             # every map M_BSDF makes would ship as its default: running the network would change nothing

@@ -219,20 +219,38 @@ def test_default_plan_runs_a_small_image_as_one_tile():
     """With the default tile, an image that fits in one tile of <= SINGLE_TILE_MAX_PIXELS is not split."""
     from types import SimpleNamespace
 
-    from usdmat.inference.tiling import DEFAULT_TILE, SINGLE_TILE_MAX_PIXELS, plan_for_model
+    from usdmat.inference.tiling import SINGLE_TILE_MAX_PIXELS, default_tile, plan_for_model
 
     info = SimpleNamespace(receptive_field=399, size_multiple=16, tile_halo=96)
+    tile = default_tile(96, 16)
     small = plan_for_model((1024, 1024), info)
     assert small.count == 1 and small.tile_shape == (1216, 1216)  # 96 + 1024 + 96
     assert plan_for_model((1024, 1024), info, tile=1024).count == 4  # an explicit tile is a hard limit
     wide = plan_for_model((1024, 1400), info)  # 1216 x 1600 padded
     assert wide.count == 1 and wide.rows.tile * wide.cols.tile <= SINGLE_TILE_MAX_PIXELS
     big = plan_for_model((4724, 4724), info)
-    assert big == plan_tiles((4724, 4724), receptive_field=399, multiple=16, tile=DEFAULT_TILE, halo=96)
+    assert big == plan_tiles((4724, 4724), receptive_field=399, multiple=16, tile=tile, halo=96)
     over = plan_for_model((1400, 1400), info)  # 1600² padded > 2 x 1024²
-    assert over.count > 1 and max(over.tile_shape) <= DEFAULT_TILE
+    assert over.count > 1 and max(over.tile_shape) <= tile
     exact = plan_for_model((1024, 1024), SimpleNamespace(receptive_field=399, size_multiple=16, tile_halo=None))
     assert exact.count == 1 and exact.rows.halo == 200  # no measured halo: half the receptive field
     assert plan_for_model((1024, 1024), info, tile=0) == small  # 0 means the default, as on the command line
     strip = plan_for_model((100, 5000), info)  # area would fit, but one 5 k-pixel-long tile is not wanted
-    assert strip.count > 1 and max(strip.tile_shape) <= DEFAULT_TILE
+    assert strip.count > 1 and max(strip.tile_shape) <= tile
+
+
+def test_default_tile_grows_with_the_halo():
+    """A wide halo gets a larger default tile (less of every tile discarded), bounded by MAX_DEFAULT_TILE."""
+    from types import SimpleNamespace
+
+    from usdmat.inference.tiling import DEFAULT_TILE, MAX_DEFAULT_TILE, default_tile, plan_for_model
+
+    assert default_tile(32, 16) == default_tile(64, 16) == DEFAULT_TILE  # the delight network's halo: unchanged
+    assert DEFAULT_TILE < default_tile(96, 16) <= default_tile(128, 16) == MAX_DEFAULT_TILE
+    assert default_tile(128, 16) % 16 == 0 and default_tile(10_000, 16) == MAX_DEFAULT_TILE
+    # M_BSDF 0.3.0 (halo 128) on the benchmark's 22 MP scan: 25 tiles of 1232² instead of 49 of 960²
+    info = SimpleNamespace(receptive_field=399, size_multiple=16, tile_halo=128)
+    plan = plan_for_model((4724, 4724), info)
+    old = plan_tiles((4724, 4724), receptive_field=399, multiple=16, tile=DEFAULT_TILE, halo=128)
+    assert (plan.count, plan.tile_shape, old.count, old.tile_shape) == (25, (1232, 1232), 49, (960, 960))
+    assert plan.processed_pixels < 0.85 * old.processed_pixels

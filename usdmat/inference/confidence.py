@@ -116,9 +116,16 @@ class Calibration:
         return self.gates[name]
 
     @property
+    def svbsdf_maps(self) -> tuple:
+        """The maps whose M_BSDF estimate ships (weight > 0; opacity, a binary map, at weight >= 0.5): the heads
+        that must run. The others ship as their defaults whatever the network says."""
+        return tuple(m for m in MAP_NAMES if m != "albedo"
+                     and self.gates[m].weight >= (0.5 if m == "opacity" else 0.0) and self.gates[m].weight > 0)
+
+    @property
     def svbsdf_needed(self) -> bool:
         """False when every map M_BSDF makes ships as its default, so the network need not run."""
-        return any(self.gates[m].weight > 0 for m in MAP_NAMES if m != "albedo")
+        return bool(self.svbsdf_maps)
 
     @classmethod
     def uncalibrated(cls, reason: str) -> Calibration:

@@ -117,16 +117,36 @@ class Model:
     and returns every output by name, (N, C, h, w) float32.
     """
 
-    def __init__(self, info: ModelInfo, session):
+    def __init__(self, info: ModelInfo, session, outputs=None):
         self.info = info
         self.session = session
-        self._output_names = list(info.outputs)
+        self._output_names = list(info.outputs) if outputs is None else list(outputs)
         self._arena = None
 
     @property
     def output_channels(self) -> dict[str, int]:
         """Output name -> channel count, in the contract's order."""
         return {name: OUTPUT_CHANNELS[self.info.kind][name] for name in self._output_names}
+
+    def restricted(self, outputs) -> Model:
+        """This model computing only `outputs` (names of its outputs, kept in the contract's order).
+
+        The graph loses every node that no kept output depends on, so a head whose map does not ship costs nothing;
+        the kept nodes, weights and operators are the same, so the kept outputs are the values the whole network
+        gives. The restricted session is cached like any other (`usdmat.inference.session.get_session`).
+        """
+        from usdmat.inference.session import get_session
+
+        names = [n for n in self.info.outputs if n in set(outputs)]
+        unknown = sorted(set(outputs) - set(self.info.outputs))
+        if unknown or not names:
+            raise ModelError(f"{self.info.path}: cannot restrict a {self.info.kind} model to outputs {list(outputs)}; "
+                             f"it has {list(self.info.outputs)}")
+        if names == list(self.info.outputs):
+            return self
+        threads, providers = self.session.get_session_options().intra_op_num_threads, self.session.get_providers()
+        session = get_session(self.info.path, threads=threads, providers=providers, outputs=names)
+        return Model(self.info, session, outputs=names)
 
     def _has_cpu_arena(self) -> bool:
         # onnxruntime refuses the shrink option (InvalidArgument) for a session without a CPU arena
@@ -150,8 +170,23 @@ class Model:
 
             options = ort.RunOptions()
             options.add_run_config_entry("memory.enable_memory_arena_shrinkage", "cpu:0")
-        results = self.session.run(self._output_names, {INPUT_NAME: batch}, options)
-        return dict(zip(self._output_names, results))
+        if not self._has_cpu_arena():  # no arena to keep clear (or a stand-in session)
+            results = self.session.run(self._output_names, {INPUT_NAME: batch}, options)
+            return dict(zip(self._output_names, results))
+        import onnxruntime as ort
+
+        # The outputs go straight into arrays of ours: outputs allocated by onnxruntime come from its arena and are
+        # still alive when the arena shrinks after the last tile, which then keeps the regions holding them (about
+        # 0.35 GB of M_BSDF's 0.8 GB at 1232², held by an idle session for the rest of the conversion).
+        n, _, h, w = batch.shape
+        channels = OUTPUT_CHANNELS[self.info.kind]
+        outputs = {name: np.empty((n, channels[name], h, w), np.float32) for name in self._output_names}
+        binding = self.session.io_binding()
+        binding.bind_cpu_input(INPUT_NAME, batch)
+        for name, array in outputs.items():
+            binding.bind_ortvalue_output(name, ort.OrtValue.ortvalue_from_numpy(array))
+        self.session.run_with_iobinding(binding, options)
+        return outputs
 
 
 def resolve_models_dir(explicit=None) -> tuple[Path, str]:

@@ -13,7 +13,8 @@ from pathlib import Path
 
 from usdmat.errors import InputError, ModelError
 
-__all__ = ["PREFERRED_PROVIDERS", "cache_size", "choose_providers", "clear_cache", "default_threads", "get_session"]
+__all__ = ["PREFERRED_PROVIDERS", "cache_size", "choose_providers", "clear_cache", "default_threads", "get_session",
+           "pruned_model_bytes"]
 
 #: accelerators in order of preference; only those onnxruntime reports as available are used
 PREFERRED_PROVIDERS = ("CUDAExecutionProvider", "DmlExecutionProvider", "CoreMLExecutionProvider")
@@ -62,13 +63,54 @@ def default_threads() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def _key(path: Path, threads: int, providers: tuple[str, ...]) -> tuple:
+def _key(path: Path, threads: int, providers: tuple[str, ...], outputs: tuple | None = None) -> tuple:
     # size and mtime are part of the key so a model file replaced on disk (a new training run) is not served stale
     st = path.stat()
-    return (str(path), st.st_size, st.st_mtime_ns, threads, providers)
+    return (str(path), st.st_size, st.st_mtime_ns, threads, providers, outputs)
 
 
-def get_session(path, *, threads: int | None = None, providers=None):
+def pruned_model_bytes(path, outputs) -> bytes:
+    """The serialised ONNX model at `path` keeping only the graph outputs `outputs` and the nodes they depend on.
+
+    onnxruntime runs every node of a graph whatever outputs a call asks for, so a head whose map is not wanted
+    must leave the graph to cost nothing. Nodes are kept in their original (topological) order.
+
+    Raises
+    ------
+    ModelError
+        When the file cannot be parsed, or names an output it does not have.
+    """
+    try:
+        import onnx
+    except ImportError as exc:
+        raise ModelError("running part of a network needs the onnx package: pip install onnx==1.23.2") from exc
+    try:
+        model = onnx.load(str(path))
+    except Exception as exc:  # protobuf's DecodeError and friends
+        raise ModelError(f"{path}: cannot parse the model to drop unused heads ({exc})") from exc
+    graph = model.graph
+    keep = set(outputs)
+    missing = sorted(keep - {o.name for o in graph.output})
+    if missing:
+        raise ModelError(f"{path}: the graph has no output(s) {missing}")
+    needed = set(keep)
+    nodes = []
+    for node in reversed(list(graph.node)):
+        if any(o in needed for o in node.output):
+            nodes.append(node)
+            needed.update(i for i in node.input if i)
+    kept_outputs = [o for o in graph.output if o.name in keep]
+    kept_inits = [i for i in graph.initializer if i.name in needed]
+    kept_info = [v for v in graph.value_info if v.name in needed]
+    del graph.node[:], graph.output[:], graph.initializer[:], graph.value_info[:]
+    graph.node.extend(reversed(nodes))
+    graph.output.extend(kept_outputs)
+    graph.initializer.extend(kept_inits)
+    graph.value_info.extend(kept_info)
+    return model.SerializeToString()
+
+
+def get_session(path, *, threads: int | None = None, providers=None, outputs=None):
     """An `onnxruntime.InferenceSession` for the model at `path`, cached.
 
     Parameters
@@ -80,6 +122,8 @@ def get_session(path, *, threads: int | None = None, providers=None):
         chains of convolutions and tiles run one at a time, so a second pool would only compete for cores.
     providers : sequence of str or None
         See :func:`choose_providers`.
+    outputs : sequence of str or None
+        Graph outputs to keep (None: all); the session runs only the nodes they need (:func:`pruned_model_bytes`).
 
     Returns
     -------
@@ -101,7 +145,8 @@ def get_session(path, *, threads: int | None = None, providers=None):
     chosen = tuple(choose_providers(providers))
     if not path.is_file():
         raise ModelError(f"model file not found: {path}")
-    key = _key(path, threads, chosen)
+    outputs = None if outputs is None else tuple(outputs)
+    key = _key(path, threads, chosen, outputs)
     with _lock:
         session = _cache.get(key)
         if session is not None:
@@ -124,8 +169,9 @@ def get_session(path, *, threads: int | None = None, providers=None):
         # -30 %, CPU time -15 %); the networks' operators are milliseconds long, so the wake-up latency is noise.
         opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
         opts.log_severity_level = 3  # onnxruntime's warnings about unused providers are noise for a user
+        source = str(path) if outputs is None else pruned_model_bytes(path, outputs)
         try:
-            session = ort.InferenceSession(str(path), sess_options=opts, providers=list(chosen))
+            session = ort.InferenceSession(source, sess_options=opts, providers=list(chosen))
         except Exception as exc:  # onnxruntime raises its own pybind classes (InvalidProtobuf, Fail, ...)
             raise ModelError(
                 f"{path}: onnxruntime cannot load this model ({type(exc).__name__}: {str(exc).strip()[:300]}); "

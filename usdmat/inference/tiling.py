@@ -18,6 +18,9 @@ one, so no weight buffer is needed); peak memory is those buffers plus one tile'
 size. The tile size asked for is an upper bound: each axis uses the smallest tile that needs no more tiles. With the
 default tile (`plan_for_model`, what `infer` uses), an image that fits in one padded tile of at most
 `SINGLE_TILE_MAX_PIXELS` pixels (and 2 x `DEFAULT_TILE` per side) runs as that one tile instead.
+
+The default tile depends on the model's halo (:func:`default_tile`): a tile keeps only ``(tile - 2 halo - blend)``
+of its edge, so a model that needs a wide halo gets a larger tile, within a memory bound.
 """
 
 from __future__ import annotations
@@ -33,9 +36,11 @@ from usdmat.errors import InputError, ModelError
 __all__ = [
     "DEFAULT_BLEND",
     "DEFAULT_TILE",
+    "MAX_DEFAULT_TILE",
     "SINGLE_TILE_MAX_PIXELS",
     "AxisPlan",
     "TilePlan",
+    "default_tile",
     "extract_tile",
     "infer",
     "plan_for_model",
@@ -52,6 +57,12 @@ DEFAULT_BLEND = 32
 #: a small image multiplies the halo work (1024², halo 96: 1.98x the pixels in four tiles, 1.41x in one), and a small
 #: image's own buffers leave room for the larger tile (twice the default tile's area)
 SINGLE_TILE_MAX_PIXELS = 2 * DEFAULT_TILE**2
+#: the halo `DEFAULT_TILE` is sized for, pixels
+DEFAULT_TILE_HALO = 64
+#: the largest default tile edge: M_BSDF (six inputs, five 16-channel decoders) holds about 0.55 GB of activations
+#: per megapixel of tile in onnxruntime, so 1280² (1232² once fitted to a 22 MP scan: 0.85 GB) keeps the 22 MP
+#: conversion under 2.5 GB with all five heads running
+MAX_DEFAULT_TILE = 1280
 
 
 def _round_up(value: int, multiple: int) -> int:
@@ -196,19 +207,34 @@ def plan_tiles(shape, *, receptive_field: int, multiple: int = 1, tile: int = DE
     return TilePlan(_plan_axis(h_img, tile, halo, multiple, blend), _plan_axis(w_img, tile, halo, multiple, blend))
 
 
+def default_tile(halo: int, multiple: int = 1, blend: int = DEFAULT_BLEND) -> int:
+    """The default tile edge for a model whose tiles need `halo` pixels of context per side.
+
+    `DEFAULT_TILE` for a halo of at most `DEFAULT_TILE_HALO`; a wider halo gets a tile grown in proportion to
+    ``2 * halo + blend`` (the part of each tile edge that is discarded or cross-faded), so that the share of the
+    network's work that is thrown away stays near the default's, up to `MAX_DEFAULT_TILE`. A 22 MP scan with a
+    128 px halo: 25 tiles of 1232² (1.70x the pixels) instead of 49 of 960² (2.02x).
+    """
+    grown = DEFAULT_TILE * (2 * int(halo) + blend) / (2 * DEFAULT_TILE_HALO + blend)
+    edge = min(MAX_DEFAULT_TILE, max(DEFAULT_TILE, math.ceil(grown)))
+    return max(int(multiple), edge // int(multiple) * int(multiple))
+
+
 def plan_for_model(shape, info, *, tile: int | None = None, blend: int = DEFAULT_BLEND,
                    halo: int | None = None) -> TilePlan:
     """The plan `infer` runs for a model with metadata `info` on an image of `shape` (H, W).
 
     The halo is the measured ``usdmat.tile_halo`` when the model has one (else half the receptive field) unless
     `halo` is given. An explicit `tile` is a hard limit; with the default (None), an image that fits in one tile of at
-    most `SINGLE_TILE_MAX_PIXELS` runs as that one tile, larger images in `DEFAULT_TILE` tiles.
+    most `SINGLE_TILE_MAX_PIXELS` runs as that one tile, larger images in tiles of :func:`default_tile` for the
+    model's halo.
     """
     tile = tile or None  # 0 means the default, as everywhere else
     if halo is None:
         halo = getattr(info, "tile_halo", None)  # measured at export; None: half the receptive field
     kwargs = {"receptive_field": info.receptive_field, "multiple": info.size_multiple, "blend": blend, "halo": halo}
-    plan = plan_tiles(shape, tile=tile or DEFAULT_TILE, **kwargs)
+    used_halo = math.ceil(info.receptive_field / 2) if halo is None else int(halo)
+    plan = plan_tiles(shape, tile=tile or default_tile(used_halo, info.size_multiple, blend), **kwargs)
     if tile is None and plan.count > 1:
         h = plan.rows.halo
         edge = max(_round_up(h, info.size_multiple) + int(n) + h for n in shape)
