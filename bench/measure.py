@@ -18,6 +18,7 @@ Prints tables and never fails on a figure (exit 0 unless something breaks):
 Sets are rendered with `usdmat.synth.turned` at seeds the tests do not use (procedural families).
 
     python bench/measure.py [--count 10] [--size 256] [--big 4700] [--no-big] [--no-network]
+                            [--only {four,four-ungated,two,four-lamp-found,backings}]
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ sys.path.insert(0, str(ROOT))
 TARGETS = {"gain4_db": 6.0, "gain2_db": 3.0, "normal4_deg": 5.0, "registration_px": 1.0, "jaccard": 0.98,
            "transmittance_l1": 0.03, "big_s": 300.0, "big_gb": 3.0}
 SEED_BASE = 900_000
+TABLES = ("four", "four-ungated", "two", "four-lamp-found", "backings")
 
 
 def _psnr(truth, est, mask):
@@ -284,6 +286,8 @@ def main(argv=None) -> int:
     ap.add_argument("--no-big", action="store_true", help="skip the 22 MP timing")
     ap.add_argument("--big-only", action="store_true", help="only the 22 MP timing")
     ap.add_argument("--no-network", action="store_true", help="skip the single-scan networks' normal error")
+    ap.add_argument("--only", choices=TABLES, action="append",
+                    help="only these turned-set tables (repeatable; default all); the 22 MP timing runs unless --no-big")
     ap.add_argument("--json", metavar="FILE", help="also write every row as JSON")
     ap.add_argument("--child", metavar="DIR", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -297,20 +301,27 @@ def main(argv=None) -> int:
     out = {}
     if args.big_only:
         args.count = 0
-    rows4 = run_turned(args.count, args.size, 4, networks=networks)
-    print_turned("Four turns", rows4, 4, networks)
-    rows4u = run_turned(args.count, args.size, 4, gate=False)
-    print_turned("Four turns, albedo gate off (the photometric albedo wherever it was fitted)", rows4u, 4, None)
-    rows2 = run_turned(args.count, args.size, 2, networks=networks)
-    print_turned("Two turns (half turn)", rows2, 2, networks)
-    rows4f = run_turned(args.count, args.size, 4, lamp_known=False)
-    print_turned("Four turns, lamp found by usdmat (sensor-type incidence, rim-shadow side)", rows4f, 4, None)
-    ok = [r for r in rows4f if "error" not in r and "lamp_found" in r]
-    if ok:
-        print(f"lamp side found from the rim shadow in {sum(r['lamp_found'] == 'rim shadow' for r in ok)}/{len(ok)} "
-              f"sets, right in {sum(r['lamp_side_ok'] for r in ok)}/{len(ok)}")
-    rowsb = run_turned(args.count, args.size, 4, backings=True)
-    print_backings(rowsb)
+    tables = set(args.only or TABLES)
+    rows4 = rows4u = rows2 = rows4f = rowsb = []
+    if "four" in tables:
+        rows4 = run_turned(args.count, args.size, 4, networks=networks)
+        print_turned("Four turns", rows4, 4, networks)
+    if "four-ungated" in tables:
+        rows4u = run_turned(args.count, args.size, 4, gate=False)
+        print_turned("Four turns, albedo gate off (the photometric albedo wherever it was fitted)", rows4u, 4, None)
+    if "two" in tables:
+        rows2 = run_turned(args.count, args.size, 2, networks=networks)
+        print_turned("Two turns (half turn)", rows2, 2, networks)
+    if "four-lamp-found" in tables:
+        rows4f = run_turned(args.count, args.size, 4, lamp_known=False)
+        print_turned("Four turns, lamp found by usdmat (sensor-type incidence, rim-shadow side)", rows4f, 4, None)
+        ok = [r for r in rows4f if "error" not in r and "lamp_found" in r]
+        if ok:
+            print(f"lamp side found from the rim shadow in {sum(r['lamp_found'] == 'rim shadow' for r in ok)}/"
+                  f"{len(ok)} sets, right in {sum(r['lamp_side_ok'] for r in ok)}/{len(ok)}")
+    if "backings" in tables:
+        rowsb = run_turned(args.count, args.size, 4, backings=True)
+        print_backings(rowsb)
     out.update(four=rows4, four_ungated=rows4u, two=rows2, four_lamp_found=rows4f, backings=rowsb)
     if not args.no_big:
         big = run_big(args.big)

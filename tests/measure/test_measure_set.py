@@ -133,3 +133,28 @@ def test_synth_writes_turned_sets(tmp_path):
     params = json.loads((folder / "params.json").read_text())
     assert params["turns"] == 2 and len(params["matrices"]) == 2
     assert cli.main(["synth", "-o", str(tmp_path / "x"), "--backings", "--quiet"]) == 2
+
+
+def _psnr(truth, est, mask):
+    return float(10 * np.log10(1.0 / max(float(((truth - est) ** 2)[mask].mean()), 1e-12)))
+
+
+@pytest.mark.parametrize("seed,family,gain_min_db", [(2, "knit", 2.5), (3, "knit", 0.25)])
+def test_half_turn_pair_ships_the_mean_albedo_and_no_normals(seed, family, gain_min_db):
+    """A half turn: the albedo is the mean of the two registered scans (the shading along the lamp's axis cancels),
+    closer to the truth than scan 0 itself; the normals (one tilt axis) are not shipped."""
+    from usdmat.color import srgb_to_linear
+
+    ts = render_turned_set(seed, 128, turns=2, families=[family])
+    scans = tuple(Scan(srgb_to_linear(s), ts.ppi) for s in ts.scans)
+    m = measure_set(ScanSet(scans), options=MeasureOptions(lamp_incidence_deg=ts.params["lamp"]["lamps"][0]
+                                                           ["incidence_deg"]))
+    maps = m.report["maps"]
+    assert maps["albedo"]["source"] == "measured" and maps["albedo"]["confidence"] > 0.7
+    assert "mean of the two" in maps["albedo"]["reason"]
+    assert maps["normal"]["source"] == "default" and maps["height"]["source"] == "default"
+    assert not m.measured.any() and np.allclose(m.svbsdf.normal[..., 2], 1.0)
+    assert m.report["photometric"]["shipped"].startswith("albedo only")
+    mask = ts.truth.opacity
+    gain = _psnr(ts.truth.albedo, m.svbsdf.albedo, mask) - _psnr(ts.truth.albedo, np.clip(scans[0].image, 0, 1), mask)
+    assert gain > gain_min_db, gain  # this rendering (same seed, same bytes): +3.8 and +0.56 dB

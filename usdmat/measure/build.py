@@ -16,7 +16,7 @@ import numpy as np
 from usdmat.errors import InputError
 from usdmat.material import Svbsdf
 
-__all__ = ["ALBEDO_MISFIT_MAX", "MeasureOptions", "Measurement", "measure_set"]
+__all__ = ["ALBEDO_MISFIT_MAX", "PAIR_SATURATION", "MeasureOptions", "Measurement", "measure_set"]
 
 #: A pixel whose four observations miss the Lambertian fit by more than this (RMS, relative to its albedo) keeps the
 #: single-scan albedo: on synthetic training sets (seeds 970000-970029, not the benchmark's) the photometric albedo
@@ -84,6 +84,41 @@ class Measurement:
     height: np.ndarray
     measured: np.ndarray
     report: dict = field(default_factory=dict)
+
+
+#: An observation at or above this (any channel, linear) is clipped; such a pixel keeps the single-scan albedo
+#: (as in `usdmat.measure.photometric.solve`).
+PAIR_SATURATION = 0.98
+
+
+def _pair_mean(images, valid, region, out, *, saturation=PAIR_SATURATION, band_rows=256) -> np.ndarray:
+    """The half-turn pair's albedo: the mean of its two registered scans, written into ``out`` in place.
+
+    Parameters
+    ----------
+    images : two (H, W, 3) float32 row-sliceable scans, linear, calibrated (white sheet = 1), scan 0's frame
+    valid : two (H, W) bool row-sliceable masks (where each scan has data)
+    region : (H, W) bool, the sample
+    out : (H, W, 3) float32, written where the returned mask is True (band by band: no full-size copies)
+    saturation : observations at or above this in any channel are not used
+
+    Returns
+    -------
+    (H, W) bool, the pixels given the pair's mean (both scans seen there, neither clipped, on the sample)
+    """
+    h = out.shape[0]
+    used = np.zeros(out.shape[:2], bool)
+    for r0 in range(0, h, band_rows):
+        r1 = min(r0 + band_rows, h)
+        a = np.asarray(images[0][r0:r1], np.float32)
+        b = np.asarray(images[1][r0:r1], np.float32)
+        ok = (np.asarray(valid[0][r0:r1]) & np.asarray(valid[1][r0:r1]) & region[r0:r1]
+              & (a.max(-1) < saturation) & (b.max(-1) < saturation))
+        a += b
+        a *= np.float32(0.5)
+        out[r0:r1][ok] = a[ok]
+        used[r0:r1] = ok
+    return used
 
 
 def _map_record(source: str, confidence: float, reason: str, **more) -> dict:
@@ -195,13 +230,14 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
             photometric["albedo_gate"] = {"misfit_max": opts.albedo_misfit_max, "passed_share": round(passed, 5)}
         gloss = fit_gloss(ps, region)
         if len(turned) == 2:
-            # do no harm: on held-out synthetic pairs (docs/measured_capture.md) a half-turn pair's albedo lost
-            # 1.0 dB against the scan itself and its normals were worse than flat on 4 of 6 families, so a pair
-            # is registered and reported but its photometric maps do not ship
+            # a half turn's normals measure the tilt along the lamp's axis only (worse than flat on held-out
+            # sets): not shipped. Its albedo is the mean of the two scans, A·n_z for a Lambertian pixel under two
+            # opposite lamps of one incidence (the shading along the lamp's axis cancels); on training sets it
+            # beat the scan itself where the fit's min-norm albedo lost up to 7 dB (docs/measured_capture.md)
             measured = np.zeros(shape, bool)
-            albedo_measured = measured
-            photometric = {**photometric, "shipped": False,
-                           "why_not": "a half-turn pair measures less than it guesses (docs/measured_capture.md)"}
+            albedo_measured = _pair_mean(images, valid, region, albedo, saturation=PAIR_SATURATION)
+            photometric = {**photometric, "shipped": "albedo only (mean of the pair)",
+                           "why_not": "a half-turn pair's normals measure the tilt along the lamp's axis only"}
     else:
         ps = None
         measured = np.zeros(shape, bool)
@@ -225,9 +261,10 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
     # |g| (the albedo) does not depend on the lamp's azimuth, the normals do: a lamp side that is only assumed
     # would ship normals turned or inverted, so they are not measured then
     lamp_known = not lamp.azimuth_source.startswith("default")
-    if fill_albedo.any() or gloss is None or not gloss.measured or not lamp_known:
+    # (a pair's albedo can cover the whole sample while none of its normals ship: the two are filled apart)
+    if fill_albedo.any() or fill.any() or gloss is None or not gloss.measured or not lamp_known:
         est = single_scan()
-    if fill_albedo.any():
+    if fill_albedo.any() or fill.any():
         if est is not None:
             albedo[fill_albedo] = est.albedo[fill_albedo]
             normal[fill] = est.normal[fill]
@@ -266,12 +303,18 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
                                          "no rim shadow): measured normals would be turned or inverted, so the "
                                          + ("single-scan estimate is kept" if est is not None else "flat default "
                                             "is kept"))
+    elif len(turned) == 2:
+        src = "estimated" if est is not None else "default"
+        why_albedo = (f"mean of the two half-turn scans (their shading along the lamp's axis cancels); the other "
+                      f"{1 - albedo_share:.1%} of the sample (seen by one scan only, or clipped): "
+                      + ("single-scan estimate (networks)" if est is not None else "scan 0 itself"))
+        why = "a half-turn pair measures the tilt along the lamp's axis only, so its normals are not used"
+        maps = {"albedo": _map_record("measured" if albedo_share > 0 else src, albedo_share, why_albedo),
+                "normal": _map_record(src, 0.0, why + ("" if est is not None else ": flat"))}
     else:
         src = "estimated" if est is not None else "default"
-        why = ("a half-turn pair: its photometric albedo and normals did worse than the default on held-out sets, "
-               "so they are not used" if len(turned) == 2 else "one scan: nothing measured")
-        maps = {"albedo": _map_record(src, 0.0, why if est is not None else "scan 0 itself"),
-                "normal": _map_record(src, 0.0, why if est is not None else "flat")}
+        maps = {"albedo": _map_record(src, 0.0, "one scan: nothing measured" if est is not None else "scan 0 itself"),
+                "normal": _map_record(src, 0.0, "one scan: nothing measured" if est is not None else "flat")}
 
     if gloss is not None and gloss.measured:
         roughness = np.full(shape, gloss.roughness, np.float32)
