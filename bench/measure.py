@@ -302,27 +302,27 @@ def main(argv=None) -> int:
     if args.big_only:
         args.count = 0
     tables = set(args.only or TABLES)
-    rows4 = rows4u = rows2 = rows4f = rowsb = []
-    if "four" in tables:
-        rows4 = run_turned(args.count, args.size, 4, networks=networks)
-        print_turned("Four turns", rows4, 4, networks)
-    if "four-ungated" in tables:
-        rows4u = run_turned(args.count, args.size, 4, gate=False)
-        print_turned("Four turns, albedo gate off (the photometric albedo wherever it was fitted)", rows4u, 4, None)
-    if "two" in tables:
-        rows2 = run_turned(args.count, args.size, 2, networks=networks)
-        print_turned("Two turns (half turn)", rows2, 2, networks)
-    if "four-lamp-found" in tables:
-        rows4f = run_turned(args.count, args.size, 4, lamp_known=False)
-        print_turned("Four turns, lamp found by usdmat (sensor-type incidence, rim-shadow side)", rows4f, 4, None)
-        ok = [r for r in rows4f if "error" not in r and "lamp_found" in r]
-        if ok:
-            print(f"lamp side found from the rim shadow in {sum(r['lamp_found'] == 'rim shadow' for r in ok)}/"
-                  f"{len(ok)} sets, right in {sum(r['lamp_side_ok'] for r in ok)}/{len(ok)}")
+    turned_tables = (  # table, title, turns, run_turned's options, networks to compare with
+        ("four", "Four turns", 4, {"networks": networks}, networks),
+        ("four-ungated", "Four turns, albedo gate off (the photometric albedo wherever it was fitted)", 4,
+         {"gate": False}, None),
+        ("two", "Two turns (half turn)", 2, {"networks": networks}, networks),
+        ("four-lamp-found", "Four turns, lamp found by usdmat (sensor-type incidence, rim-shadow side)", 4,
+         {"lamp_known": False}, None),
+    )
+    rows = {name: [] for name in TABLES}
+    for name, title, turns, options, compared in turned_tables:
+        if name in tables:
+            rows[name] = run_turned(args.count, args.size, turns, **options)
+            print_turned(title, rows[name], turns, compared)
+    ok = [r for r in rows["four-lamp-found"] if "error" not in r and "lamp_found" in r]
+    if ok:
+        print(f"lamp side found from the rim shadow in {sum(r['lamp_found'] == 'rim shadow' for r in ok)}/"
+              f"{len(ok)} sets, right in {sum(r['lamp_side_ok'] for r in ok)}/{len(ok)}")
     if "backings" in tables:
-        rowsb = run_turned(args.count, args.size, 4, backings=True)
-        print_backings(rowsb)
-    out.update(four=rows4, four_ungated=rows4u, two=rows2, four_lamp_found=rows4f, backings=rowsb)
+        rows["backings"] = run_turned(args.count, args.size, 4, backings=True)
+        print_backings(rows["backings"])
+    out.update({name.replace("-", "_"): r for name, r in rows.items()})
     if not args.no_big:
         big = run_big(args.big)
         mp = args.big * args.big / 1e6
