@@ -73,7 +73,7 @@ def pruned_model_bytes(path, outputs) -> bytes:
     """The serialised ONNX model at `path` keeping only the graph outputs `outputs` and the nodes they depend on.
 
     onnxruntime runs every node of a graph whatever outputs a call asks for, so a head whose map is not wanted
-    must leave the graph to cost nothing. Nodes are kept in their original (topological) order.
+    must leave the graph to cost nothing (`onnx.utils.Extractor` cuts the graph between its input and those outputs).
 
     Raises
     ------
@@ -88,26 +88,15 @@ def pruned_model_bytes(path, outputs) -> bytes:
         model = onnx.load(str(path))
     except Exception as exc:  # protobuf's DecodeError and friends
         raise ModelError(f"{path}: cannot parse the model to drop unused heads ({exc})") from exc
+    from onnx.utils import Extractor
+
     graph = model.graph
-    keep = set(outputs)
-    missing = sorted(keep - {o.name for o in graph.output})
+    missing = sorted(set(outputs) - {o.name for o in graph.output})
     if missing:
         raise ModelError(f"{path}: the graph has no output(s) {missing}")
-    needed = set(keep)
-    nodes = []
-    for node in reversed(list(graph.node)):
-        if any(o in needed for o in node.output):
-            nodes.append(node)
-            needed.update(i for i in node.input if i)
-    kept_outputs = [o for o in graph.output if o.name in keep]
-    kept_inits = [i for i in graph.initializer if i.name in needed]
-    kept_info = [v for v in graph.value_info if v.name in needed]
-    del graph.node[:], graph.output[:], graph.initializer[:], graph.value_info[:]
-    graph.node.extend(reversed(nodes))
-    graph.output.extend(kept_outputs)
-    graph.initializer.extend(kept_inits)
-    graph.value_info.extend(kept_info)
-    return model.SerializeToString()
+    part = Extractor(model).extract_model([i.name for i in graph.input], list(outputs))
+    part.metadata_props.extend(model.metadata_props)  # the contract's keys, as the whole model has them
+    return part.SerializeToString()
 
 
 def get_session(path, *, threads: int | None = None, providers=None, outputs=None):

@@ -29,7 +29,7 @@ import numpy as np
 from usdmat.errors import InputError
 from usdmat.measure.proxy import _border, backing_colour, luminance
 
-__all__ = ["BackingResult", "T_FIT", "backlit", "measure_transmittance", "transmittance_from", "two_backings"]
+__all__ = ["T_FIT", "BackingResult", "backlit", "measure_transmittance", "transmittance_from", "two_backings"]
 
 #: Used when no part of the scans shows the backing (a sample filling the frame, without holes).
 DEFAULT_WHITE = 0.85
