@@ -344,6 +344,12 @@ def test_delight_objective_terms():
     assert float(total) == pytest.approx(0.1, rel=1e-5)
     with pytest.raises(ValueError):
         L.delight_objective(i_l, i_d, i_d, i_l, w)
+    # the supervised stage: M_R's image is not needed, and a bad one would not count
+    sup = DelightLoss(l1=1.0, perc=0.0, freq=0.0, adv=0.0, cycle=0.0, reverse=0.0)
+    total, log = L.delight_objective(i_l, i_d, i_d + 0.1, None, sup)
+    assert float(total) == pytest.approx(0.1, rel=1e-5) and not any(k.startswith("R_") for k in log)
+    with pytest.raises(ValueError, match="reverse"):
+        L.delight_objective(i_l, i_d, i_d, None, DelightLoss(adv=0.0, cycle=0.0))
 
 
 # --------------------------------------------------------------------------- config
@@ -491,6 +497,19 @@ def test_delight_with_adversarial_and_clean_terms_runs(tmp_path):
     assert {"D_adv", "R_adv", "disc", "cycle", "total"} <= set(losses)
     val = tr.validate()
     assert "psnr_gain_db" in val and "clean_psnr_gain_db" in val
+
+
+def test_delight_supervised_stage_trains_m_d_alone(tmp_path):
+    cfg = tiny_config("delight", loss={"adv": 0.0, "cycle": 0.0, "reverse": 0.0})
+    tr = _trainer(cfg, tmp_path)
+    assert set(tr.models) == {"M_D"}
+    batch = tr.batch()
+    first = tr.train_step(batch)
+    assert not any(k.startswith("R_") for k in first)
+    for _ in range(8):
+        last = tr.train_step(batch)
+    assert last["total"] < first["total"]
+    assert set(tr.export()) == {"delight"}
 
 
 def test_identity_init_changes_nothing_at_step_zero(tmp_path):

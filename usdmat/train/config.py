@@ -107,7 +107,7 @@ class DelightLoss:
     """λ of the paper's L_im and L_full (section 4.1; the defaults are its tuned values), plus `clean`.
 
     `clean` is the do-no-harm term: it weighs mean |M_D(I_l) − I_l| in image space on the bank's clean samples (little or no shading),
-    where the right answer is to change nothing.
+    where the right answer is to change nothing. `reverse` weighs M_R's own image loss (the paper: 1).
     """
 
     l1: float = 1.0
@@ -116,6 +116,9 @@ class DelightLoss:
     adv: float = 0.15
     cycle: float = 0.25
     clean: float = 0.0
+    #: weight of the reverse direction L_im(I_l, M_R(I_d)); 0 with `cycle` 0 trains M_D alone (the supervised
+    #: stage: M_R would only cost time)
+    reverse: float = 1.0
 
 
 @dataclass(frozen=True)

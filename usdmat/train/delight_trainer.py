@@ -45,6 +45,11 @@ class DelightTrainer(Trainer):
         shift = tuple((a - b) / c for a, b, c in zip(ms, md, sd))
         return scale, shift
 
+    def _uses_reverse(self) -> bool:
+        """Whether M_R (and the directional discriminator) take part: not in the supervised stage."""
+        w = self.cfg.loss
+        return w.reverse > 0 or w.cycle > 0
+
     def build(self) -> None:
         m, t, w = self.cfg.model, self.cfg.train, self.cfg.loss
         kw = {"base": m.base_width, "depth": m.depth, "max_width": m.max_width, "norm": m.norm,
@@ -53,25 +58,34 @@ class DelightTrainer(Trainer):
         id_d = self._identity("directional", "diffuse") if m.identity_init else ((0.0,) * 3, (0.0,) * 3)
         id_r = self._identity("diffuse", "directional") if m.identity_init else ((0.0,) * 3, (0.0,) * 3)
         self.models["M_D"] = ResidualUNet(**kw, identity_scale=id_d[0], identity_shift=id_d[1]).to(self.device)
-        self.models["M_R"] = ResidualUNet(**kw, identity_scale=id_r[0], identity_shift=id_r[1]).to(self.device)
-        gen = list(self.models["M_D"].parameters()) + list(self.models["M_R"].parameters())
+        if self._uses_reverse():
+            self.models["M_R"] = ResidualUNet(**kw, identity_scale=id_r[0], identity_shift=id_r[1]).to(self.device)
+        gen = [p for k in ("M_D", "M_R") if k in self.models for p in self.models[k].parameters()]
         self.optims["G"] = self._optimizer(gen, t.lr)
         self.scheds["G"] = self._scheduler(self.optims["G"])
         if w.adv > 0:
             self.models["D_D"] = PatchDiscriminator(3, m.disc_width, init_gain=m.init_gain).to(self.device)
-            self.models["D_L"] = PatchDiscriminator(3, m.disc_width, init_gain=m.init_gain).to(self.device)
-            disc = list(self.models["D_D"].parameters()) + list(self.models["D_L"].parameters())
+            disc = list(self.models["D_D"].parameters())
+            if self._uses_reverse():
+                self.models["D_L"] = PatchDiscriminator(3, m.disc_width, init_gain=m.init_gain).to(self.device)
+                disc += list(self.models["D_L"].parameters())
             self.optims["D"] = self._optimizer(disc, t.disc_lr)
             self.scheds["D"] = self._scheduler(self.optims["D"])
 
     def forward(self, i_l: torch.Tensor, i_d: torch.Tensor, cycle: bool) -> dict[str, torch.Tensor]:
-        """All generator outputs in sRGB space: fake_d = M_D(I_l), fake_l = M_R(I_d), and the cycled pair."""
+        """All generator outputs in sRGB space: fake_d = M_D(I_l), fake_l = M_R(I_d) (when M_R exists), and the
+        cycled pair."""
         sl, sd = self.bank.stats["directional"], self.bank.stats["diffuse"]
-        md, mr = self.models["M_D"], self.models["M_R"]
-        x_l, x_d = standardise(i_l, sl), standardise(i_d, sd)
+        md = self.models["M_D"]
+        x_l = standardise(i_l, sl)
         fd = x_l + md(x_l)  # standardised like I_d: directly M_R's input space
+        out = {"fake_d": destandardise(fd, sd)}
+        if "M_R" not in self.models:
+            return out
+        mr = self.models["M_R"]
+        x_d = standardise(i_d, sd)
         fl = x_d + mr(x_d)
-        out = {"fake_d": destandardise(fd, sd), "fake_l": destandardise(fl, sl)}
+        out["fake_l"] = destandardise(fl, sl)
         if cycle:
             out["cyc_l"] = destandardise(fd + mr(fd), sl)
             out["cyc_d"] = destandardise(fl + md(fl), sd)
@@ -86,22 +100,25 @@ class DelightTrainer(Trainer):
             adv_d = adv_l = None
             if adv:
                 adv_d = L.lsgan_g_loss(self.models["D_D"](out["fake_d"] * 2 - 1))
-                adv_l = L.lsgan_g_loss(self.models["D_L"](out["fake_l"] * 2 - 1))
-            total, log = L.delight_objective(i_l, i_d, out["fake_d"], out["fake_l"], self.cfg.loss,
+                if "D_L" in self.models:
+                    adv_l = L.lsgan_g_loss(self.models["D_L"](out["fake_l"] * 2 - 1))
+            total, log = L.delight_objective(i_l, i_d, out["fake_d"], out.get("fake_l"), self.cfg.loss,
                                              out.get("cyc_l"), out.get("cyc_d"), adv_d, adv_l)
             if w.clean > 0 and bool(clean.any()):
                 # Do no harm: on clean samples the delit image should be the input itself.
                 harm = (out["fake_d"][clean] - i_l[clean]).abs().mean()
                 total = total + w.clean * harm
                 log["clean"] = float(harm.detach())
-        gen = [p for k in ("M_D", "M_R") for p in self.models[k].parameters()]
+        gen = [p for k in ("M_D", "M_R") if k in self.models for p in self.models[k].parameters()]
         self._backward_step(total, "G", gen)
         if adv:
             with self._autocast():
-                d_loss = 0.5 * (
-                    L.lsgan_d_loss(self.models["D_D"](i_d * 2 - 1), self.models["D_D"](out["fake_d"].detach() * 2 - 1))
-                    + L.lsgan_d_loss(self.models["D_L"](i_l * 2 - 1), self.models["D_L"](out["fake_l"].detach() * 2 - 1)))
-            disc = [p for k in ("D_D", "D_L") for p in self.models[k].parameters()]
+                d_loss = L.lsgan_d_loss(self.models["D_D"](i_d * 2 - 1),
+                                        self.models["D_D"](out["fake_d"].detach() * 2 - 1))
+                if "D_L" in self.models:
+                    d_loss = 0.5 * (d_loss + L.lsgan_d_loss(self.models["D_L"](i_l * 2 - 1),
+                                                            self.models["D_L"](out["fake_l"].detach() * 2 - 1)))
+            disc = [p for k in ("D_D", "D_L") if k in self.models for p in self.models[k].parameters()]
             self._backward_step(d_loss, "D", disc)
             log["disc"] = float(d_loss.detach())
         log["total"] = float(total.detach())

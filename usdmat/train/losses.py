@@ -153,7 +153,7 @@ def delight_objective(
     i_l: torch.Tensor,
     i_d: torch.Tensor,
     fake_d: torch.Tensor,
-    fake_l: torch.Tensor,
+    fake_l: torch.Tensor | None,
     w: DelightLoss,
     cyc_l: torch.Tensor | None = None,
     cyc_d: torch.Tensor | None = None,
@@ -167,15 +167,19 @@ def delight_objective(
     Parameters
     ----------
     i_l, i_d : (N, 3, H, W) directional and diffuse ground truth, sRGB [0, 1]
-    fake_d, fake_l : M_D(I_l) and M_R(I_d) in the same space
+    fake_d, fake_l : M_D(I_l) and M_R(I_d) in the same space; fake_l may be None when `w.reverse` is 0
     cyc_d, cyc_l : M_D(M_R(I_d)) and M_R(M_D(I_l)); required when w.cycle > 0
     adv_d, adv_l : LSGAN generator terms of the two discriminators on fake_d / fake_l. The adversarial term is
         applied to the direct outputs only (as CycleGAN), not again to the cycled ones.
     """
-    total_d, log_d = image_loss(fake_d, i_d, w, adv_d)
-    total_r, log_r = image_loss(fake_l, i_l, w, adv_l)
-    total = total_d + total_r
-    log = {f"D_{k}": v for k, v in log_d.items()} | {f"R_{k}": v for k, v in log_r.items()}
+    total, log_d = image_loss(fake_d, i_d, w, adv_d)
+    log = {f"D_{k}": v for k, v in log_d.items()}
+    if w.reverse > 0:
+        if fake_l is None:
+            raise ValueError("reverse weight > 0 needs M_R's output fake_l")
+        total_r, log_r = image_loss(fake_l, i_l, w, adv_l)
+        total = total + w.reverse * total_r
+        log |= {f"R_{k}": v for k, v in log_r.items()}
     if w.cycle > 0:
         if cyc_l is None or cyc_d is None:
             raise ValueError("cycle weight > 0 needs the cycled images cyc_l and cyc_d")
