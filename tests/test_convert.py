@@ -90,6 +90,9 @@ def test_scan_file_to_valid_asset(models, scan_file, tmp_path):
     assert extra["stages"] == ["read", "delight", "svbsdf", "export"]
     assert extra["illumination"]["source"] == "default"
     assert set(extra["models"]) == {"delight", "svbsdf"}
+    # one scan measures no height: no displacement texture, nor a record of one
+    assert "displacement" not in saved["files"] and "displacement" not in extra
+    assert not list((asset / "textures").glob("*displacement*"))
     assert {"read", "delight", "svbsdf", "export", "total"} <= set(saved["timings"])
     assert saved["timings"]["total"] >= saved["timings"]["delight"]
     stages = [e[0] for e in events]

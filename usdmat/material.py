@@ -75,6 +75,11 @@ class Svbsdf:
         Metres per pixel (0.0254 / ppi).
     metadata : dict
         Free-form provenance (source file, device, model versions); not validated.
+    height : (H, W) float32 or None
+        Measured relief in metres, the convention of `usdmat.measure.height`: 0 at the glass (where the sample
+        touches it, the points nearest the sensor), negative above it (recessed, seen from the scanned face). Set
+        only when the scans measured it (turned sets); the exporters then write a displacement texture. None: no
+        relief is known, none is exported.
     """
 
     albedo: np.ndarray
@@ -85,6 +90,7 @@ class Svbsdf:
     opacity: np.ndarray
     texel_size: float
     metadata: dict = field(default_factory=dict)
+    height: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         albedo = np.asarray(self.albedo)
@@ -101,6 +107,8 @@ class Svbsdf:
             "transmittance": (np.asarray(self.transmittance, dtype=np.float32), (h, w), 0.0, 1.0),
             "opacity": (np.asarray(self.opacity).astype(bool, copy=False), (h, w), None, None),
         }
+        if self.height is not None:
+            arrays["height"] = (np.asarray(self.height, dtype=np.float32), (h, w), None, None)
         for name, (arr, shape, lo, hi) in arrays.items():
             _check(name, arr, shape, lo, hi)
             if lo is not None and arr.size and (float(arr.min()) < lo or float(arr.max()) > hi):

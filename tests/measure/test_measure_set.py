@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import zipfile
 
 import numpy as np
 import pytest
@@ -82,6 +83,8 @@ def test_measure_set_without_estimate_records_provenance():
     assert m.report["registration"]["max_residual_px"] < 1.5
     assert m.svbsdf.shape == (128, 128) and m.height.shape == (128, 128)
     assert m.height[m.svbsdf.opacity].max() == 0.0
+    # only a measured height reaches the exporters (as the displacement texture)
+    assert (m.svbsdf.height is not None) == (maps["height"]["source"] == "measured")
 
 
 @pytest.fixture(scope="module")
@@ -107,7 +110,17 @@ def test_turned_set_converts_to_an_asset_that_passes_check(turned_folder, tmp_pa
     assert extra["measure"]["photometric"]["coverage"] > 0.9
     assert "measure" in extra["stages"]
     assert extra["measure"]["lamp"]["azimuth_source"] == "option"
+    # the measured height ships as the displacement texture, in the usdz too
+    assert extra["maps"]["height"]["source"] == "measured"
+    disp = extra["displacement"]
+    assert report["files"]["displacement"] == disp["file"] == "textures/swatch_displacement.png"
+    assert (out / "swatch" / disp["file"]).is_file()
+    assert disp["scale_m"] == pytest.approx(-disp["height_range_m"][0]) and disp["height_range_m"][1] == 0.0
+    assert 1e-6 < disp["scale_m"] < 1e-2  # a textile's relief: micrometres to millimetres
+    with zipfile.ZipFile(out / "swatch" / "swatch.usdz") as zf:
+        assert disp["file"] in zf.namelist()
     assert cli.main(["check", str(out / "swatch" / "swatch.usdz")]) == 0
+    assert cli.main(["check", str(out / "swatch" / "swatch.usda")]) == 0
 
 
 def test_missing_or_mismatched_files_fail_before_any_work(turned_folder, tmp_path, capsys):
@@ -154,6 +167,7 @@ def test_half_turn_pair_ships_the_mean_albedo_and_no_normals(seed, family, gain_
     assert "mean of the two" in maps["albedo"]["reason"]
     assert maps["normal"]["source"] == "default" and maps["height"]["source"] == "default"
     assert not m.measured.any() and np.allclose(m.svbsdf.normal[..., 2], 1.0)
+    assert m.svbsdf.height is None  # a default height exports no displacement
     assert m.report["photometric"]["shipped"].startswith("albedo only")
     mask = ts.truth.opacity
     gain = _psnr(ts.truth.albedo, m.svbsdf.albedo, mask) - _psnr(ts.truth.albedo, np.clip(scans[0].image, 0, 1), mask)

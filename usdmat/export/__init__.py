@@ -194,7 +194,9 @@ def export_asset(svbsdf, out_dir, name: str, *, options=None, formats=DEFAULT_FO
     ----------
     svbsdf : usdmat.Svbsdf
         Findings its reader made (`metadata["findings"]`: dicts with rule, severity, message, path; e.g.
-        `read_maps_dir`'s warnings) come first in the report's validation.
+        `read_maps_dir`'s warnings) come first in the report's validation. With a `height` (a measured relief),
+        the asset also gets a displacement texture that both USD networks and the .mtlx read
+        (`extra.displacement` in the report).
     out_dir : path-like
         Parent folder; created if missing. An existing `out_dir/name/` is replaced.
     name : str
@@ -226,7 +228,7 @@ def export_asset(svbsdf, out_dir, name: str, *, options=None, formats=DEFAULT_FO
     """
     from usdmat import __version__, imageio
     from usdmat.export.report import REPORT_FILE, AssetReport
-    from usdmat.export.textures import limit_resolution
+    from usdmat.export.textures import displacement_record, limit_resolution
 
     formats = list(formats)
     check_asset_name(name)
@@ -279,6 +281,7 @@ def export_asset(svbsdf, out_dir, name: str, *, options=None, formats=DEFAULT_FO
         files["report"] = REPORT_FILE
         timings["total"] = time.perf_counter() - started
         h, w = maps.shape
+        displacement = displacement_record(maps, files, [n for n, _ in exporters])
         extra = {
             "options": {"formats": [n for n, _ in exporters], "shading": opts.shading, "profile": opts.profile,
                         "geometry": opts.geometry, "max_texture": opts.max_texture, "exr": bool(opts.exr),
@@ -288,6 +291,7 @@ def export_asset(svbsdf, out_dir, name: str, *, options=None, formats=DEFAULT_FO
                          "source_shape": list(svbsdf.shape)},
             "provenance": {k: v for k, v in prov.items() if k != "models"},
             **notes,
+            **({"displacement": displacement} if displacement is not None else {}),
             **dict(report_extra or {}),
         }
         report = AssetReport(name=name, asset_dir=str(out.resolve() / name), files=files, timings=timings,

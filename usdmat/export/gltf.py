@@ -16,6 +16,9 @@ Geometry: the `options.geometry` shape in metres, +Y up (glTF's own frame). UVs 
 real size (the USD stage does this with a UsdTransform2d; glTF core has none, so the scale is baked into TEXCOORD_0)
 and flipped to glTF's top-left origin. NORMAL and TANGENT are written, so no loader has to generate a tangent
 space of its own. The file is assembled with pygltflib and written atomically.
+
+Left out: the displacement texture of a measured height (glTF 2.0 has no displacement in its core or a ratified
+extension); report.json's `extra.displacement.not_in` says so for an asset that has one.
 """
 
 from __future__ import annotations

@@ -10,6 +10,10 @@ Shading models (input names checked against the MaterialX 1.39.5 libraries):
 - OpenPBR (default): thin-walled, so the subsurface lobe is diffuse transmission coloured by the base colour,
   which is eq. (1)'s T·A; specular_weight carries S at a fixed IOR of 1.5 (F0 = 0.04).
 - standard_surface: the same mapping with its own names; `opacity` is a color3 there, fed by a convert node.
+
+A measured height adds a `displacement` node (ND_displacement_float: the displacement PNG scaled by the relief's
+depth in metres, along the normal, positive outward) on the surfacematerial's `displacementshader` input, for
+either shading model.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ from usdmat.material import IOR
 from usdmat.options import SHADINGS as OPTION_SHADINGS
 
 __all__ = [
+    "DISPLACEMENT_NODE",
     "SHADINGS",
     "SURFACE_NODEDEFS",
     "MtlxExporter",
@@ -40,6 +45,7 @@ _SURFACE_CATEGORY = {"openpbr": "open_pbr_surface", "standard_surface": "standar
 
 #: Node names, shared with the USD translation (prims are named "mtlx_" + node name).
 SURFACE_NODE = "surface"
+DISPLACEMENT_NODE = "displacement"
 MATERIAL_NODE = "material"
 
 
@@ -71,7 +77,8 @@ def _image(doc, node_name: str, mx_type: str, file: str, texcoord, colorspace: s
     return node
 
 
-def build_document(name: str, files: dict[str, str], *, shading: str = "openpbr", st_primvar: bool = False):
+def build_document(name: str, files: dict[str, str], *, shading: str = "openpbr", st_primvar: bool = False,
+                   displacement: float | None = None):
     """Build the MaterialX document of one asset (not yet validated; see :func:`validate_document`).
 
     Parameters
@@ -85,17 +92,22 @@ def build_document(name: str, files: dict[str, str], *, shading: str = "openpbr"
     st_primvar : bool
         Read UVs from the primvar "st" through a place2d node named "st_transform" (the USD form, where the
         preview shape sets the scale); otherwise the images use the default texture coordinates.
+    displacement : float or None
+        Metres per unit of the displacement texture (`usdmat.export.textures.displacement_scale`); `files` must
+        then have the role "displacement". None: no displacement.
 
     Returns
     -------
     MaterialX.Document with nodes basecolor_image, normal_image, normal_map, roughness_image, specular_image,
-    transmittance_image, opacity_image, "surface" and the surfacematerial.
+    transmittance_image, opacity_image, "surface" and the surfacematerial; with `displacement`, also
+    displacement_image and "displacement" on the material's displacementshader input.
     """
     import MaterialX as mx
 
     if shading not in SHADINGS:
         raise InputError(f"unknown shading model {shading!r}; choose one of {', '.join(SHADINGS)}")
-    missing = [r for r in ("basecolor", "normal", "roughness", "specular", "transmittance", "opacity") if r not in files]
+    roles = ("basecolor", "normal", "roughness", "specular", "transmittance", "opacity")
+    missing = [r for r in roles + (("displacement",) if displacement is not None else ()) if r not in files]
     if missing:
         raise ExportError(f"MaterialX network needs texture paths for: {', '.join(missing)}")
     doc = mx.createDocument()
@@ -150,10 +162,19 @@ def build_document(name: str, files: dict[str, str], *, shading: str = "openpbr"
         link("subsurface_color", "color3", base)
         surface.setInputValue("transmission", 0.0)
 
+    shader = None
+    if displacement is not None:
+        height = _image(doc, "displacement_image", "float", files["displacement"], texcoord)
+        shader = doc.addNode("displacement", DISPLACEMENT_NODE, "displacementshader")
+        shader.addInput("displacement", "float").setConnectedNode(height)
+        shader.setInputValue("scale", float(displacement))
+
     material_name = mx.createValidName(name) if name else MATERIAL_NODE
     if doc.getChild(material_name) is not None:  # an asset called e.g. "surface"
         material_name += "_material"
-    doc.addMaterialNode(material_name, surface)
+    material = doc.addMaterialNode(material_name, surface)
+    if shader is not None:
+        material.addInput("displacementshader", "displacementshader").setConnectedNode(shader)
     return doc
 
 
@@ -198,9 +219,11 @@ class MtlxExporter:
         Uses `options.shading`. Texture paths are relative to the asset folder, where the file is written.
         """
         from usdmat import imageio
-        from usdmat.export.textures import texture_files
+        from usdmat.export.textures import displacement_scale, texture_files
 
-        doc = build_document(name, texture_files(name), shading=getattr(options, "shading", "openpbr"))
+        depth = displacement_scale(svbsdf)
+        doc = build_document(name, texture_files(name, displacement=depth is not None),
+                             shading=getattr(options, "shading", "openpbr"), displacement=depth)
         validate_document(doc)
         rel = f"{name}.mtlx"
         with imageio.atomic_file(Path(asset_dir) / rel) as tmp:

@@ -8,6 +8,13 @@ Encodings (what a renderer must undo, and what the USD and MaterialX networks do
 - normal: RGB = n * 0.5 + 0.5, raw, OpenGL convention (+Y up); 8-bit, or 16-bit when `bits=16`.
 - roughness, specular, transmittance: one raw channel; 8-bit, or 16-bit when `bits=16` (banding in smooth ramps).
 - opacity: one raw channel, 0 or 1, always 8-bit.
+- displacement (only when the Svbsdf carries a measured height): one raw channel, always 16-bit,
+  v = (height - min(height)) / depth with depth = max(height) - min(height) in metres (`displacement_scale`): so
+  v * depth is the displacement along the normal in metres, positive outward, 0 at the deepest point of the relief
+  and `depth` where the sample touched the glass (height 0; holes and the backing around the sample read as that
+  level too, and the opacity cuts them away). 16 bits because the usdz's ARKit profile takes PNG only and a step
+  of depth / 65535 (8 nm for a 0.5 mm relief) is far below a texel, where 8 bits (2 um) would show terraces on
+  displaced geometry; a float EXR would be exact but no consumer package may carry it.
 - `<name>_maps.exr` (when asked): every map as half float, albedo linear, for compositing and re-baking.
 """
 
@@ -24,25 +31,105 @@ from usdmat.errors import ExportError, InputError
 from usdmat.imageio.resize import resize_array
 from usdmat.material import Svbsdf
 
-__all__ = ["MAP_ROLES", "TEXTURE_DIR", "TexturesExporter", "encode_maps", "limit_resolution", "texture_files"]
+__all__ = [
+    "DISPLACEMENT_BITS",
+    "DISPLACEMENT_ROLE",
+    "MAP_ROLES",
+    "TEXTURE_DIR",
+    "TexturesExporter",
+    "displacement_record",
+    "displacement_scale",
+    "encode_maps",
+    "limit_resolution",
+    "texture_files",
+]
 
 TEXTURE_DIR = "textures"
 #: Roles of the PNG maps, in the order they are written.
 MAP_ROLES = ("basecolor", "normal", "roughness", "specular", "transmittance", "opacity")
+#: Role of the optional displacement PNG (written after MAP_ROLES, only for a measured height).
+DISPLACEMENT_ROLE = "displacement"
+DISPLACEMENT_BITS = 16
 
 
-def texture_files(name: str, *, exr: bool = False) -> dict[str, str]:
-    """Role -> path relative to the asset folder, POSIX separators (the USD and MaterialX networks point here)."""
-    files = {role: f"{TEXTURE_DIR}/{name}_{role}.png" for role in MAP_ROLES}
+def texture_files(name: str, *, exr: bool = False, displacement: bool = False) -> dict[str, str]:
+    """Role -> path relative to the asset folder, POSIX separators (the USD and MaterialX networks point here).
+
+    `displacement`: also the displacement PNG (pass ``displacement_scale(svbsdf) is not None``).
+    """
+    roles = MAP_ROLES + ((DISPLACEMENT_ROLE,) if displacement else ())
+    files = {role: f"{TEXTURE_DIR}/{name}_{role}.png" for role in roles}
     if exr:
         files["maps_exr"] = f"{TEXTURE_DIR}/{name}_maps.exr"
     return files
+
+
+def displacement_scale(svbsdf: Svbsdf) -> float | None:
+    """Metres of displacement per unit of the displacement PNG: the relief's depth, max - min of `svbsdf.height`.
+
+    Returns
+    -------
+    float > 0, or None when the Svbsdf carries no height (nothing measured it) or a flat one: then no displacement
+    texture is written and no network reads one.
+    """
+    height = svbsdf.height
+    if height is None or not height.size:
+        return None
+    depth = float(height.max()) - float(height.min())
+    return depth if depth > 0 else None
+
+
+def displacement_record(svbsdf: Svbsdf, files: dict[str, str], formats=()) -> dict | None:
+    """report.json's ``extra.displacement``: what was written for the Svbsdf's measured height, and how to read it.
+
+    Parameters
+    ----------
+    svbsdf : Svbsdf, as exported (after `limit_resolution`)
+    files : the export's role -> path
+    formats : the exporters that ran (a glTF asset is said to carry no displacement)
+
+    Returns
+    -------
+    dict or None (no height: nothing to record). ``file`` is None when nothing was written, with the reason.
+    """
+    if svbsdf.height is None:
+        return None
+    depth = displacement_scale(svbsdf)
+    if depth is None or DISPLACEMENT_ROLE not in files:
+        why = "the measured height is flat" if depth is None else "the 'textures' exporter did not run"
+        return {"file": None, "reason": why}
+    low, high = float(svbsdf.height.min()), float(svbsdf.height.max())
+    record = {
+        "file": files[DISPLACEMENT_ROLE],
+        "bits": DISPLACEMENT_BITS,
+        "scale_m": depth,
+        "bias_m": 0.0,
+        "range_m": [0.0, depth],
+        "height_range_m": [low, high],
+        "convention": "metres along the normal, positive outward: value * scale_m + bias_m = height - min(height) "
+                      "(0 at the deepest point of the relief, scale_m where the sample touched the glass)",
+        "step_m": depth / (2 ** DISPLACEMENT_BITS - 1),
+    }
+    if "gltf" in formats:
+        record["not_in"] = {"gltf": "glTF 2.0 has no displacement in its core or a ratified extension"}
+    return record
 
 
 def _encoders(svbsdf: Svbsdf) -> dict[str, tuple[int, object]]:
     """Role -> (channels, rows(y0, y1) -> float32 pixels of rows y0..y1 in [0, 1]), the encodings of the module
     docstring computed one band of rows at a time (every encoding is per pixel, so bands equal the whole)."""
     albedo, normal, opacity = svbsdf.albedo, svbsdf.normal, svbsdf.opacity
+    encoders = {}
+    depth = displacement_scale(svbsdf)
+    if depth is not None:
+        low, height = float(svbsdf.height.min()), svbsdf.height
+
+        def displacement(y0, y1):
+            out = np.asarray(height[y0:y1], np.float64) - low  # float64: the step is 1e-5 of the depth
+            out /= depth
+            return np.clip(out, 0.0, 1.0, out=out).astype(np.float32)
+
+        encoders[DISPLACEMENT_ROLE] = (1, displacement)
 
     def basecolor(y0, y1):
         out = np.empty((y1 - y0, albedo.shape[1], 4), np.float32)
@@ -65,6 +152,7 @@ def _encoders(svbsdf: Svbsdf) -> dict[str, tuple[int, object]]:
         "specular": (1, plane(svbsdf.specular)),
         "transmittance": (1, plane(svbsdf.transmittance)),
         "opacity": (1, lambda y0, y1: opacity[y0:y1].astype(np.float32)),
+        **encoders,
     }
 
 
@@ -76,7 +164,8 @@ def encode_maps(svbsdf: Svbsdf) -> dict[str, np.ndarray]:
 
     Returns
     -------
-    dict with basecolor (H, W, 4), normal (H, W, 3), roughness / specular / transmittance / opacity (H, W).
+    dict with basecolor (H, W, 4), normal (H, W, 3), roughness / specular / transmittance / opacity (H, W), and
+    displacement (H, W) when `displacement_scale(svbsdf)` is not None.
     """
     h = svbsdf.shape[0]
     maps = {}
@@ -105,7 +194,8 @@ def limit_resolution(svbsdf: Svbsdf, max_texture: int | None) -> Svbsdf:
 
     Albedo is filtered in linear light; normals are filtered then renormalised; the opacity map is filtered as a
     coverage fraction and thresholded at 0.5 so it stays binary (a majority vote, steadier than nearest-neighbour
-    on lace). The texel size grows by the same factor, so the asset keeps the scan's real-world size.
+    on lace); a height is filtered like the other scalar maps. The texel size grows by the same factor, so the asset
+    keeps the scan's real-world size.
 
     Parameters
     ----------
@@ -138,6 +228,9 @@ def limit_resolution(svbsdf: Svbsdf, max_texture: int | None) -> Svbsdf:
         "transmittance": np.clip(_resize(svbsdf.transmittance, size, filt), 0.0, 1.0),
         "opacity": _resize(svbsdf.opacity.astype(np.float32), size, "box") >= 0.5,
     }
+    if svbsdf.height is not None:
+        # the relief over the larger texel: metres stay metres, the triangle filter cannot overshoot the range
+        resized["height"] = _resize(svbsdf.height, size, filt)
     texel = svbsdf.texel_size * (w / size[1])
     metadata = dict(svbsdf.metadata)
     metadata["resampled_from"] = [h, w]
@@ -145,7 +238,8 @@ def limit_resolution(svbsdf: Svbsdf, max_texture: int | None) -> Svbsdf:
 
 
 class TexturesExporter:
-    """Writes `textures/` (the PNG maps and, with `options.exr`, the EXR) into the asset folder."""
+    """Writes `textures/` (the PNG maps, the displacement PNG for a measured height and, with `options.exr`, the
+    EXR) into the asset folder."""
 
     name = "textures"
 
@@ -169,13 +263,15 @@ class TexturesExporter:
         if bits not in (8, 16):
             raise InputError(f"texture bit depth must be 8 or 16, got {bits}")
         exr = bool(getattr(options, "exr", False))
-        files = texture_files(name, exr=exr)
+        encoders = _encoders(svbsdf)
+        roles = [role for role in (*MAP_ROLES, DISPLACEMENT_ROLE) if role in encoders]
+        files = texture_files(name, exr=exr, displacement=DISPLACEMENT_ROLE in encoders)
         root = Path(asset_dir)
         (root / TEXTURE_DIR).mkdir(parents=True, exist_ok=True)
         ppi = svbsdf.ppi
         h, w = svbsdf.shape
-        encoders = _encoders(svbsdf)
-        depth = {"basecolor": 8, "opacity": 8}  # sRGB colour and a binary mask gain nothing from 16 bits
+        # sRGB colour and a binary mask gain nothing from 16 bits; a relief needs them (module docstring)
+        depth = {"basecolor": 8, "opacity": 8, DISPLACEMENT_ROLE: DISPLACEMENT_BITS}
 
         def write(role):
             channels, rows = encoders[role]
@@ -184,14 +280,14 @@ class TexturesExporter:
         # Each map is encoded and compressed one band of rows at a time (memory: a few bands, not seven full-size
         # encoded copies), and the maps are written in parallel threads: zlib and numpy release the GIL. Every
         # file is atomic on its own, and the asset folder around them is (export_asset), so a failure leaves nothing.
-        threads = _writer_threads(len(MAP_ROLES))
+        threads = _writer_threads(len(roles))
         if threads == 1:
-            for role in MAP_ROLES:
+            for role in roles:
                 write(role)
         else:
             pool = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="usdmat-png")
             try:
-                futures = [pool.submit(write, role) for role in MAP_ROLES]  # largest maps first
+                futures = [pool.submit(write, role) for role in roles]  # largest maps first
                 for future in futures:
                     future.result()  # the first failure (in role order) is raised; queued maps are dropped
             finally:

@@ -12,6 +12,11 @@ plug-in.
 UsdPreviewSurface has no transmission input, so the transmittance map only reaches renderers through the MaterialX
 network (OpenPBR subsurface in thin-walled mode). Viewers that read only UsdPreviewSurface (Quick Look, three.js)
 show the reflection and the holes, not the light coming through the sheet.
+
+A measured height (`Svbsdf.height`) becomes a displacement: the 16-bit displacement PNG scaled (UsdUVTexture
+`scale`) by the relief's depth in metres, on UsdPreviewSurface's `displacement` input and the Material's
+`outputs:displacement`, and the MaterialX `displacement` node on `outputs:mtlx:displacement`; along the normal,
+positive outward, in scene units (metersPerUnit 1). See `usdmat.export.textures` for the encoding.
 """
 
 from __future__ import annotations
@@ -93,8 +98,12 @@ def material_path(name: str) -> str:
     return f"/{p}/Looks/{p}"
 
 
-def _preview_network(stage, material, files: dict[str, str]) -> None:
-    """UsdPreviewSurface with its texture readers, as docs/ARCHITECTURE.md (Asset layout) lists them."""
+def _preview_network(stage, material, files: dict[str, str], displacement: float | None = None) -> None:
+    """UsdPreviewSurface with its texture readers, as docs/ARCHITECTURE.md (Asset layout) lists them.
+
+    `displacement`: metres per unit of the displacement PNG (`usdmat.export.textures.displacement_scale`), or None
+    for no displacement.
+    """
     from pxr import Gf, Sdf, UsdShade
 
     path = material.GetPath()
@@ -143,6 +152,15 @@ def _preview_network(stage, material, files: dict[str, str]) -> None:
     surface.CreateInput("ior", Sdf.ValueTypeNames.Float).Set(1.5)
     surface.CreateOutput("surface", Sdf.ValueTypeNames.Token)
     material.CreateSurfaceOutput().ConnectToSource(surface.ConnectableAPI(), "surface")
+    if displacement is not None:
+        # the PNG's [0, 1] times the relief's depth is metres along the normal, positive outward; the stage's
+        # metersPerUnit is 1, so that is scene units
+        depth = float(displacement)
+        disp = texture("displacementTex", "displacement", "raw", {"r": f1}, scale=(depth, depth, depth, 1),
+                       bias=(0, 0, 0, 0))
+        surface.CreateInput("displacement", Sdf.ValueTypeNames.Float).ConnectToSource(disp.ConnectableAPI(), "r")
+        surface.CreateOutput("displacement", Sdf.ValueTypeNames.Token)
+        material.CreateDisplacementOutput().ConnectToSource(surface.ConnectableAPI(), "displacement")
 
 
 def _usd_value(mx_input):
@@ -165,7 +183,7 @@ def _usd_value(mx_input):
     return simple[kind], value
 
 
-_OUTPUT_TYPES = {"surfaceshader": "token", "color3": "color3f", "vector3": "float3", "vector2": "float2",
+_OUTPUT_TYPES = {"surfaceshader": "token", "displacementshader": "token", "color3": "color3f", "vector3": "float3", "vector2": "float2",
                  "float": "float"}
 
 
@@ -173,7 +191,7 @@ def _materialx_network(stage, material, doc) -> None:
     """Author every node of the MaterialX document `doc` (validated) as a Shader prim under the Material."""
     from pxr import Sdf, UsdShade
 
-    from usdmat.export.mtlx import SURFACE_NODE
+    from usdmat.export.mtlx import DISPLACEMENT_NODE, SURFACE_NODE
 
     shaders = {}
     nodes = [n for n in doc.getNodes() if n.getCategory() != "surfacematerial"]
@@ -197,6 +215,8 @@ def _materialx_network(stage, material, doc) -> None:
             if inp.getColorSpace():
                 attr.GetAttr().SetColorSpace(inp.getColorSpace())
     material.CreateSurfaceOutput("mtlx").ConnectToSource(shaders[SURFACE_NODE].ConnectableAPI(), "out")
+    if DISPLACEMENT_NODE in shaders:
+        material.CreateDisplacementOutput("mtlx").ConnectToSource(shaders[DISPLACEMENT_NODE].ConnectableAPI(), "out")
 
 
 def _provenance(material, provenance: dict) -> None:
@@ -287,7 +307,8 @@ def build_stage(svbsdf, name: str, options, *, shapes=SHAPES, materialx: bool = 
     Parameters
     ----------
     svbsdf : Svbsdf
-        Gives the physical size of the plane and the st scale of the other shapes.
+        Gives the physical size of the plane and the st scale of the other shapes, and with a measured height
+        the displacement texture's scale (both networks then displace).
     name : str
         Asset name; the prim name is :func:`prim_name` of it. Texture paths are `./textures/<name>_<role>.png`.
     options : usdmat.export.ExportOptions
@@ -311,10 +332,11 @@ def build_stage(svbsdf, name: str, options, *, shapes=SHAPES, materialx: bool = 
 
     from usdmat import __version__
     from usdmat.export.mtlx import build_document, validate_document
-    from usdmat.export.textures import texture_files
+    from usdmat.export.textures import displacement_scale, texture_files
 
     register_capture_schema()  # before the first stage of the process, when possible (see its docstring)
-    files = texture_files(name)
+    depth = displacement_scale(svbsdf)
+    files = texture_files(name, displacement=depth is not None)
     root_name = prim_name(name)
     stage = Usd.Stage.CreateInMemory()
     layer = stage.GetRootLayer()
@@ -329,9 +351,10 @@ def build_stage(svbsdf, name: str, options, *, shapes=SHAPES, materialx: bool = 
     UsdGeom.Scope.Define(stage, f"/{root_name}/Geom")
     mat_path = material_path(name)
     material = UsdShade.Material.Define(stage, mat_path)
-    _preview_network(stage, material, files)
+    _preview_network(stage, material, files, depth)
     if materialx:
-        doc = build_document(name, files, shading=getattr(options, "shading", "openpbr"), st_primvar=True)
+        doc = build_document(name, files, shading=getattr(options, "shading", "openpbr"), st_primvar=True,
+                             displacement=depth)
         validate_document(doc)
         _materialx_network(stage, material, doc)
     _provenance(material, dict(getattr(options, "provenance", None) or {}))

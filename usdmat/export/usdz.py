@@ -1,4 +1,5 @@
-"""The consumer package `<name>.usdz`: one preview mesh, PNG textures, a `.usdc` root first.
+"""The consumer package `<name>.usdz`: one preview mesh, PNG textures (the displacement PNG too, for a measured
+height), a `.usdc` root first.
 
 Profiles:
 
@@ -37,15 +38,15 @@ class UsdzExporter:
         from pxr import Tf, UsdUtils
 
         from usdmat import imageio
-        from usdmat.export.textures import MAP_ROLES, texture_files
+        from usdmat.export.textures import displacement_scale, texture_files
         from usdmat.export.usd import build_stage, export_stage, usd_write_failure
 
         profile = getattr(options, "profile", "arkit")
         if profile not in PROFILES:
             raise InputError(f"unknown usdz profile {profile!r}; choose one of {', '.join(PROFILES)}")
         root = Path(asset_dir)
-        files = texture_files(name)
-        missing = [files[r] for r in MAP_ROLES if not (root / files[r]).is_file()]
+        files = texture_files(name, displacement=displacement_scale(svbsdf) is not None)
+        missing = [path for path in files.values() if not (root / path).is_file()]
         if missing:
             raise ExportError(f"cannot package {name}.usdz: missing textures {', '.join(missing)} "
                               "(run the 'textures' exporter first)")

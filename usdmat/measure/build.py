@@ -74,8 +74,9 @@ class Measurement:
 
     Attributes
     ----------
-    svbsdf : Svbsdf, scan 0's frame, size and PPI
-    height : (H, W) float32, metres (0 at the glass, negative above it), integrated from the normals
+    svbsdf : Svbsdf, scan 0's frame, size and PPI; its ``height`` is this height when it was measured, else None
+    height : (H, W) float32, metres (0 at the glass, negative above it), integrated from the normals (whether
+        measured or not: ``report["maps"]["height"]["source"]``)
     measured : (H, W) bool, pixels whose albedo and normal the photometric fit measured
     report : dict, JSON-ready: per-map provenance, registration, lamp, photometric fit, gloss, backings
     """
@@ -365,7 +366,10 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
         "maps": maps,
         "options": {k: getattr(opts, k) for k in opts.__dataclass_fields__},
     }
+    # only a measured relief ships (as the displacement texture): one integrated from default or estimated normals
+    # would present a guess as a measurement
     svbsdf = Svbsdf(albedo=albedo, normal=normal, roughness=roughness, specular=specular,
                     transmittance=transmittance, opacity=region, texel_size=ref.texel_size,
-                    metadata={"measured": {k: v["source"] for k, v in maps.items()}})
+                    metadata={"measured": {k: v["source"] for k, v in maps.items()}},
+                    height=height if maps["height"]["source"] == "measured" else None)
     return Measurement(svbsdf, height, measured, report)

@@ -63,7 +63,8 @@ def measured_svbsdf(scan0, estimated, *, turned=(), black=None, backlit=None, ba
 
     Returns
     -------
-    (Svbsdf, maps, record) : the measured material (metadata kept from ``estimated``), report.json's ``extra.maps``
+    (Svbsdf, maps, record) : the measured material (metadata kept from ``estimated``; its ``height`` set where the
+    height was measured, which the exporters write as the displacement texture), report.json's ``extra.maps``
     entries of the maps it measured (the others keep the pipeline's entries), and ``extra.measure`` (which also
     says why each other map was not measured)
     """
