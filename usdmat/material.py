@@ -167,10 +167,11 @@ class Svbsdf:
         transmittance: np.ndarray | float = 0.0,
         opacity: np.ndarray | bool = True,
         metadata: dict | None = None,
+        height: np.ndarray | None = None,
     ) -> Svbsdf:
         """Build an Svbsdf filling missing maps with documented defaults.
 
-        Defaults: flat normal (0, 0, 1), roughness 0.8, specular 0, transmittance 0, fully opaque.
+        Defaults: flat normal (0, 0, 1), roughness 0.8, specular 0, transmittance 0, fully opaque, no height.
         """
         albedo = np.asarray(albedo, dtype=np.float32)
         if albedo.ndim != 3 or albedo.shape[2] != 3:
@@ -195,6 +196,7 @@ class Svbsdf:
             opacity=plane(opacity, bool),
             texel_size=METRES_PER_INCH / float(ppi),
             metadata=dict(metadata or {}),
+            height=height,
         )
 
     def replace(self, **changes) -> Svbsdf:

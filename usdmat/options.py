@@ -30,6 +30,7 @@ __all__ = [
     "PROFILES",
     "SHADINGS",
     "ConvertOptions",
+    "check_displacement_scale",
 ]
 
 #: How the scan was lit: "auto" decides from the scan or its scanner profile (`usdmat.pipeline.decide_illumination`).
@@ -45,13 +46,23 @@ GEOMETRIES = ("plane", "sphere", "cloth", "roll")
 NOT_IN_KEY = ("threads", "tile")
 #: Options added after libraries were first keyed: they enter a job key only when set, so that a library converted
 #: before they existed keeps its keys (and is not converted again) while they stay at their default.
-IN_KEY_WHEN_SET = {"cutout": False}
+IN_KEY_WHEN_SET = {"cutout": False, "displacement_scale": None}
 
 
 def _whole(value, what: str, flag: str) -> None:
     if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))
                               or not math.isfinite(value) or int(value) != value or value < 1):
         raise InputError(f"{flag} ({what}) must be a positive whole number, got {value!r}")
+
+
+def check_displacement_scale(value) -> float | None:
+    """`value` as a float of metres, or None; `InputError` unless it is None or a finite number > 0."""
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+        raise InputError(f"--displacement-scale (metres per unit of the displacement map) must be a positive "
+                         f"number, got {value!r}")
+    return float(value)
 
 
 @dataclass(frozen=True)
@@ -81,6 +92,10 @@ class ConvertOptions:
         Inference tile edge in pixels (None: `usdmat.inference.tiling.DEFAULT_TILE`, one tile for a small image).
     threads : int or None
         onnxruntime intra-op threads (None: every CPU this process may use).
+    displacement_scale : float or None
+        `usdmat export` only: metres per unit of a displacement (height) map read from a maps folder
+        (`usdmat.maps_dir.read_maps_dir`), overriding the scale a usdmat report.json beside the maps records.
+        Conversion ignores it (a measured height carries its metres).
     """
 
     ppi: float | None = None
@@ -94,6 +109,7 @@ class ConvertOptions:
     cutout: bool = False
     tile: int | None = None
     threads: int | None = None
+    displacement_scale: float | None = None
 
     def __post_init__(self) -> None:
         for what, value, allowed in (("illumination", self.illumination, ILLUMINATIONS),
@@ -104,6 +120,7 @@ class ConvertOptions:
         _whole(self.max_texture, "max_texture", "--max-texture")
         _whole(self.threads, "threads", "--threads")
         _whole(self.tile, "tile", "--tile")
+        check_displacement_scale(self.displacement_scale)
         if self.ppi is not None:
             from usdmat.imageio.read import check_ppi
 

@@ -28,6 +28,9 @@ _HELP = {
     "threads": "inference threads (default: every CPU this process may use)",
     "cutout": "the sample lies on the lid with bare lid all round it: cut it out along its outline (transparent "
               "outside) and find its holes against the lid's colour",
+    "displacement_scale": "metres per unit of the _displacement (or _height) map, i.e. the relief depth its 0-to-1 "
+                          "range spans; needed when no usdmat report.json beside the maps records it, and "
+                          "overrides the report's when given",
 }
 
 
@@ -80,6 +83,8 @@ def add_option_arguments(parser, names) -> None:
             parser.add_argument(f"--{name}", action="store_true", help=_HELP[name])
         elif name == "coarse":
             parser.add_argument("--no-coarse", action="store_true", help=_HELP[name])
+        elif name == "displacement_scale":
+            parser.add_argument("--displacement-scale", type=positive_float, metavar="METRES", help=_HELP[name])
         else:
             raise ValueError(f"no command-line flag for option {name!r}")
 

@@ -22,14 +22,16 @@ HELP = "export a folder of material maps (<name>_basecolor.png, _normal, ...) as
 EXAMPLE = """\
 usdmat export examples/maps -o out/
 usdmat export maps/ -o out/ --name denim --ppi 600 --geometry cloth --shading standard_surface
-usdmat export maps/ -o out/ --max-texture 2048 --16bit --exr --json > report.json"""
-OPTIONS = ("profile", "shading", "geometry", "max_texture", "exr")
+usdmat export maps/ -o out/ --max-texture 2048 --16bit --exr --json > report.json
+usdmat export out/denim/textures -o edited/      # re-export an asset's textures; report.json gives the relief depth
+usdmat export library_maps/ -o out/ --displacement-scale 0.0005   # a _height map spanning 0.5 mm"""
+OPTIONS = ("profile", "shading", "geometry", "max_texture", "exr", "displacement_scale")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("maps", metavar="MAPS_DIR",
                         help="folder with <name>_basecolor (or _albedo) and optionally _normal, _roughness, "
-                             "_specular, _transmittance, _opacity images")
+                             "_specular, _transmittance, _opacity, _displacement (or _height) images")
     parser.add_argument("-o", "--out", required=True, metavar="OUT", help="output folder; the asset goes to OUT/NAME/")
     parser.add_argument("--name", help="asset name (default: the maps' common file prefix, else the folder name)")
     parser.add_argument("--ppi", type=positive_float,
@@ -54,8 +56,10 @@ def run(args: argparse.Namespace) -> int:
     from usdmat.export import export_asset
     from usdmat.maps_dir import read_maps_dir
 
-    svbsdf = read_maps_dir(args.maps, ppi=args.ppi)
+    options = options_from_args(args, OPTIONS)
+    svbsdf = read_maps_dir(args.maps, ppi=args.ppi, displacement_scale=options.displacement_scale)
     name = args.name or _default_name(svbsdf, args.maps)
+    read_back = svbsdf.metadata.get("displacement")
     from usdmat.export import DEFAULT_FORMATS
     from usdmat.preview import with_preview
 
@@ -63,11 +67,11 @@ def run(args: argparse.Namespace) -> int:
         svbsdf,
         args.out,
         name,
-        options=options_from_args(args, OPTIONS),
+        options=options,
         formats=with_preview(args.formats or DEFAULT_FORMATS, args.preview),
         bits=16 if args.bits16 else 8,
         provenance={"source": str(args.maps)},
-        report_extra={"command": "export"},
+        report_extra={"command": "export", **({"displacement_read": read_back} if read_back else {})},
     )
     if args.json:
         json.dump(report.to_json(), sys.stdout, indent=2)
