@@ -167,11 +167,11 @@ def _recorded_scale(folder: Path, path: Path) -> tuple[float | None, str]:
 
 def _decode_height(data, scale: float) -> np.ndarray:
     """(H, W) float32 metres, 0 at the highest point, from the first channel of a displacement map (module
-    docstring); float64 arithmetic, since a 16-bit step is 1.5e-5 of the scale."""
-    height = np.array(data.pixels[..., 0], dtype=np.float64)  # a copy: the decoded pixels are read-only
+    docstring). float32 is ample: its rounding (6e-8 of the scale) is far below a 16-bit step (1.5e-5)."""
+    height = np.array(data.pixels[..., 0], dtype=np.float32)  # a copy: the decoded pixels are read-only
     height -= height.max()
-    height *= scale
-    return height.astype(np.float32)
+    height *= np.float32(scale)
+    return height
 
 
 def read_maps_dir(folder, *, ppi: float | None = None, displacement_scale: float | None = None) -> Svbsdf:
