@@ -12,13 +12,16 @@ Prints tables and never fails on a figure (exit 0 unless something breaks):
   second 4-turn run uses what usdmat finds on its own (sensor-type incidence, side from the rim shadow);
 - two-backing and backlit sets (4 turns + black card + transparency unit): opacity Jaccard (target >= 0.98) and
   transmittance L1 (target < 0.03);
+- the relief: where the height was measured (and ships as the displacement texture), its correlation with the
+  true height over the pixels wholly inside the sample, and its RMS error (both about their means) over the
+  truth's standard deviation (1.0 is no better than a flat sheet);
 - a four-scan 22 MP set (4700 x 4700, 16-bit TIFFs) read and measured in a child process: wall time and peak RSS
   (targets: < 5 min, < 3 GB). The networks and the exporters are not in this figure (see bench/convert.py).
 
 Sets are rendered with `usdmat.synth.turned` at seeds the tests do not use (procedural families).
 
     python bench/measure.py [--count 10] [--size 256] [--big 4700] [--no-big] [--no-network]
-                            [--only {four,four-ungated,two,four-lamp-found,backings}]
+                            [--only {four,four-fit,four-fit-ungated,two,four-lamp-found,backings}]
 """
 
 from __future__ import annotations
@@ -40,7 +43,7 @@ sys.path.insert(0, str(ROOT))
 TARGETS = {"gain4_db": 6.0, "gain2_db": 3.0, "normal4_deg": 5.0, "registration_px": 1.0, "jaccard": 0.98,
            "transmittance_l1": 0.03, "big_s": 300.0, "big_gb": 3.0}
 SEED_BASE = 900_000
-TABLES = ("four", "four-ungated", "two", "four-lamp-found", "backings")
+TABLES = ("four", "four-fit", "four-fit-ungated", "two", "four-lamp-found", "backings")
 
 
 def _psnr(truth, est, mask):
@@ -91,7 +94,7 @@ class _Networks:
         return estimate_svbsdf(delight(scan, model=self.delight), scan, model=self.svbsdf)
 
 
-def run_turned(count, size, turns, *, lamp_known=True, networks=None, backings=False, gate=True):
+def run_turned(count, size, turns, *, lamp_known=True, networks=None, backings=False, measure=None):
     from usdmat.capture.scan import Scan
     from usdmat.color import srgb_to_linear
     from usdmat.errors import InputError
@@ -105,7 +108,7 @@ def run_turned(count, size, turns, *, lamp_known=True, networks=None, backings=F
         ts = render_turned_set(seed, size, turns=turns, backings=backings, backlit=backings)
         scans = tuple(Scan(srgb_to_linear(s), ts.ppi, source=f"scan_{k}") for k, s in enumerate(ts.scans))
         inc, side = _lamp_truth(ts)
-        extra = {} if gate else {"albedo_misfit_max": None}
+        extra = dict(measure or {})
         opts = MeasureOptions(lamp_incidence_deg=inc, lamp_side=side, **extra) if lamp_known else MeasureOptions(**extra)
         t0 = time.perf_counter()
         row = {"seed": seed, "family": ts.params["family"], "turns": turns, "incidence": inc}
@@ -141,6 +144,13 @@ def run_turned(count, size, turns, *, lamp_known=True, networks=None, backings=F
             row["psnr_net"] = _psnr(truth.albedo, est.albedo, mask)
         errs, turns_ok = _registration_error(m.report["registration"]["placements"], ts, mask)
         row["reg_mean"], row["reg_max"], row["turns_ok"] = float(np.mean(errs)), float(np.max(errs)), turns_ok
+        if m.svbsdf.height is not None:
+            # the exported relief (displacement) against the truth over the sample, both taken about their mean
+            inner = mask & (ts.coverage >= 0.999)
+            a, b = m.svbsdf.height[inner].astype(float), ts.height[inner].astype(float)
+            a, b = a - a.mean(), b - b.mean()
+            row["height_corr"] = float((a * b).sum() / max(np.sqrt((a * a).sum() * (b * b).sum()), 1e-30))
+            row["height_rms_rel"] = float(np.sqrt(((a - b) ** 2).mean()) / max(b.std(), 1e-30))
         row["coverage"] = m.report["photometric"]["coverage"]
         row["residual"] = m.report["photometric"]["residual_median_relative"]
         row["glint"] = m.report["photometric"]["glint_fraction"]
@@ -179,7 +189,7 @@ def print_turned(title, rows, turns, networks):
     head = ("| family | n | albedo PSNR | scan PSNR | gain dB | gain-matched gain dB | gain dB, whole pixels | "
             "normal err | normal err, whole pixels | flat | "
             + ("networks | " if networks else "") + "registration px (mean/max) | turns found | coverage | "
-            "albedo measured share |")
+            "albedo measured share | height corr | height RMS / truth std |")
     print(head)
     print("|" + "---|" * (head.count("|") - 1))
     fams = sorted({r["family"] for r in ok})
@@ -196,7 +206,8 @@ def print_turned(title, rows, turns, networks):
               f"{_mean(sel, 'normal'):.1f} | {_mean(sel, 'normal_whole'):.1f} | "
               f"{_mean(sel, 'normal_flat'):.1f} | {net}{_mean(sel, 'reg_mean'):.2f} / "
               f"{max(r['reg_max'] for r in sel):.2f} | {sum(r['turns_ok'] for r in sel)}/{len(sel)} | "
-              f"{_mean(sel, 'coverage'):.3f} | {_mean(sel, 'albedo_measured'):.3f} |")
+              f"{_mean(sel, 'coverage'):.3f} | {_mean(sel, 'albedo_measured'):.3f} | "
+              f"{_mean(sel, 'height_corr'):.2f} | {_mean(sel, 'height_rms_rel'):.2f} |")
     if ok:
         gain = _mean(ok, "psnr") - _mean(ok, "psnr_scan")
         target = TARGETS["gain4_db"] if turns == 4 else TARGETS["gain2_db"]
@@ -294,6 +305,8 @@ def main(argv=None) -> int:
     if args.child:
         big_child(args.child)
         return 0
+    from usdmat.measure.build import FIT_MISFIT_MAX
+
     networks = None if args.no_network or args.big_only else _Networks()
     print("# usdmat measured capture benchmark")
     print(f"synthetic sets of {args.size} px, seeds from {SEED_BASE} (held out), procedural families; "
@@ -304,8 +317,9 @@ def main(argv=None) -> int:
     tables = set(args.only or TABLES)
     turned_tables = (  # table, title, turns, run_turned's options, networks to compare with
         ("four", "Four turns", 4, {"networks": networks}, networks),
-        ("four-ungated", "Four turns, albedo gate off (the photometric albedo wherever it was fitted)", 4,
-         {"gate": False}, None),
+        ("four-fit", "Four turns, the fit's albedo gated by its misfit (the estimator before the scans' mean)", 4, {"measure": {"albedo_estimator": "fit", "albedo_misfit_max": FIT_MISFIT_MAX}}, None),
+        ("four-fit-ungated", "Four turns, the photometric fit's albedo wherever it was fitted", 4,
+         {"measure": {"albedo_estimator": "fit", "albedo_misfit_max": None}}, None),
         ("two", "Two turns (half turn)", 2, {"networks": networks}, networks),
         ("four-lamp-found", "Four turns, lamp found by usdmat (sensor-type incidence, rim-shadow side)", 4,
          {"lamp_known": False}, None),

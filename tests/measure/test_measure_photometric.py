@@ -180,3 +180,66 @@ def test_ideal_turned_set_is_recovered_exactly():
         psnr = 10 * np.log10(1.0 / max(mse, 1e-12))
         err = _angle_deg(r.normal, ts.normal_effective)[whole].mean()
         assert psnr > min_db and err < max_deg, (supersample, psnr, err)
+
+
+def _tilted_plane(tilt_deg=20.0, incidence=30.0, size=64, noise=0.0, seed=0):
+    """Quarter-turn observations of a textured plane of one tilt (its 1/n_z is the same everywhere)."""
+    rng = np.random.default_rng(seed)
+    t = np.radians(tilt_deg)
+    normal = np.broadcast_to(np.array([np.sin(t) * 0.6, np.sin(t) * 0.8, np.cos(t)], np.float32),
+                             (size, size, 3)).copy()
+    albedo = (0.25 + 0.5 * rng.random((size, size, 3))).astype(np.float32)
+    lamp = Lamp(incidence, 90.0, "test", "test")
+    lights = lamp_directions(lamp, [turn_matrix(a, (0, 0), (size, size)) for a in (0, 90, 180, 270)])
+    images = []
+    for l in lights:
+        shade = (normal @ l.astype(np.float32)) / np.float32(l[2])
+        im = albedo * shade[..., None] + noise * rng.standard_normal((size, size, 3)).astype(np.float32)
+        images.append(im.astype(np.float32))
+    return images, lights, albedo, normal
+
+
+def _mean_albedo(images, lights):
+    from usdmat.measure.build import _apply_tilt_factor, _scan_mean
+
+    h, w = images[0].shape[:2]
+    out = np.zeros((h, w, 3), np.float32)
+    used, t2, r2 = _scan_mean(images, [np.ones((h, w), bool)] * 4, np.ones((h, w), bool), out, lights=lights)
+    mean = out.copy()
+    _apply_tilt_factor(out, t2, r2, used, lights)
+    return used, mean, out
+
+
+def test_mean_of_quarter_turns_cancels_the_shading_and_the_tilt_factor_restores_the_albedo():
+    images, lights, albedo, normal = _tilted_plane()
+    used, mean, out = _mean_albedo(images, lights)
+    assert used.all()
+    # the mean reads A·n_z exactly (lamps spread evenly), the factor gives back 1/n_z
+    np.testing.assert_allclose(mean, albedo * normal[..., 2:3], rtol=1e-5)
+    np.testing.assert_allclose(out, albedo, rtol=1e-4)
+
+
+def test_tilt_factor_takes_the_noise_share_out_of_the_tilt():
+    from usdmat.measure.build import _scan_mean
+    from usdmat.measure.photometric import tilt_factor
+
+    # a flat sheet under noise: any tilt the fit sees is noise, so the factor should stay near 1, where the
+    # uncorrected 1/n_z of the noisy fit brightens it (CIS-like lamp: tilt noise amplified by 1 / tan 15°)
+    images, lights, albedo, _ = _tilted_plane(tilt_deg=0.0, incidence=15.0, noise=0.03, size=96)
+    h, w = albedo.shape[:2]
+    out = np.zeros((h, w, 3), np.float32)
+    used, t2, r2 = _scan_mean(images, [np.ones((h, w), bool)] * 4, np.ones((h, w), bool), out, lights=lights)
+    uncorrected = np.minimum(np.sqrt(1 + t2), 1.5)
+    lum = out @ np.array([0.2126, 0.7152, 0.0722], np.float32)
+    factor = tilt_factor(t2.copy(), r2, lum, used, lights)
+    inner = (slice(8, -8), slice(8, -8))
+    bias_before = float(uncorrected[inner].mean() - 1)
+    bias_after = float(factor[inner].mean() - 1)
+    assert bias_before > 0.01  # the noise alone would brighten the albedo by over 1 %
+    # (not all of it: the clipped, smoothed one-degree-of-freedom estimate keeps some; measured 0.0066 of 0.016)
+    assert 0 <= bias_after < 0.5 * bias_before
+    # a real tilt survives the correction: 20° under the same noise keeps most of its 1/cos 20° = 1.064
+    images, lights, albedo, _ = _tilted_plane(tilt_deg=20.0, incidence=15.0, noise=0.03, size=96)
+    used, mean, corrected = _mean_albedo(images, lights)
+    ratio = float((corrected[inner] / np.maximum(mean[inner], 1e-4)).mean())
+    assert abs(ratio - 1 / np.cos(np.radians(20))) < 0.01

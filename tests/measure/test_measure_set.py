@@ -13,6 +13,7 @@ from usdmat import cli
 from usdmat.capture.scan import Scan
 from usdmat.errors import InputError
 from usdmat.measure import MeasureOptions, ScanSet, measure_set
+from usdmat.measure.build import ALBEDO_MISFIT_MAX, FIT_MISFIT_MAX
 from usdmat.synth.turned import render_turned_set, turn_matrix, warp_material, write_turned_set
 
 
@@ -68,12 +69,26 @@ def test_measure_set_without_estimate_records_provenance():
     scans = tuple(Scan(srgb_to_linear(s), ts.ppi) for s in ts.scans)
     m = measure_set(ScanSet(scans, black=Scan(srgb_to_linear(ts.black), ts.ppi)))
     maps = m.report["maps"]
-    # the albedo is measured where the four observations fit the Lambertian model; the rest keeps the scan's
-    gate = m.report["photometric"]["albedo_gate"]
-    assert maps["albedo"]["source"] == "measured" and gate["misfit_max"] > 0
-    assert maps["albedo"]["confidence"] == pytest.approx(gate["passed_share"] * m.report["photometric"]["coverage"],
-                                                         abs=0.01)
-    assert maps["albedo"]["confidence"] > 0.5 and "misfit" in maps["albedo"]["reason"]
+    # the albedo is the scans' mean (over the tilt factor) where all four see the sample and the Lambertian fit
+    # holds; the rest keeps the scan's
+    photometric = m.report["photometric"]
+    assert photometric["albedo_estimator"]["share"] > 0.9
+    gate = photometric["albedo_gate"]
+    assert maps["albedo"]["source"] == "measured" and gate["misfit_max"] == ALBEDO_MISFIT_MAX
+    assert maps["albedo"]["confidence"] == pytest.approx(gate["passed_share"] * photometric["coverage"], abs=0.01)
+    assert maps["albedo"]["confidence"] > 0.5 and "mean of the 4 turned scans" in maps["albedo"]["reason"]
+    # the photometric fit's own albedo is still there on request, with the gate it was tuned with
+    fit = measure_set(ScanSet(scans, black=Scan(srgb_to_linear(ts.black), ts.ppi)),
+                      options=MeasureOptions(albedo_estimator="fit", albedo_misfit_max=FIT_MISFIT_MAX))
+    assert "albedo_estimator" not in fit.report["photometric"]
+    gate = fit.report["photometric"]["albedo_gate"]
+    assert fit.report["maps"]["albedo"]["source"] == "measured" and gate["misfit_max"] == FIT_MISFIT_MAX
+    assert "photometric stereo" in fit.report["maps"]["albedo"]["reason"]
+    assert fit.report["maps"]["albedo"]["confidence"] == pytest.approx(
+        gate["passed_share"] * fit.report["photometric"]["coverage"], abs=0.01)
+    # the two differ only in the albedo
+    np.testing.assert_array_equal(fit.svbsdf.normal, m.svbsdf.normal)
+    assert not np.array_equal(fit.svbsdf.albedo, m.svbsdf.albedo)
     # no lamp side given and no rim shadow on this set: normals are not shipped from an assumed lamp
     if m.report["lamp"]["azimuth_source"].startswith("default"):
         assert maps["normal"]["source"] == "default" and "lamp's side" in maps["normal"]["reason"]

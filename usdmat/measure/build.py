@@ -16,14 +16,17 @@ import numpy as np
 from usdmat.errors import InputError
 from usdmat.material import Svbsdf
 
-__all__ = ["ALBEDO_MISFIT_MAX", "PAIR_SATURATION", "MeasureOptions", "Measurement", "measure_set"]
+__all__ = ["ALBEDO_ESTIMATORS", "ALBEDO_MISFIT_MAX", "FIT_MISFIT_MAX", "PAIR_SATURATION", "MeasureOptions", "Measurement", "measure_set"]
 
 #: A pixel whose four observations miss the Lambertian fit by more than this (RMS, relative to its albedo) keeps the
-#: single-scan albedo: on synthetic training sets (seeds 970000-970029, not the benchmark's) the photometric albedo
-#: stopped beating the scan itself above a misfit of about 0.08, and of the gates tried (0.04-0.64) 0.16 gave the best
-#: mean gain over the scan (128 px: +0.92 dB against +0.61 ungated, two sets at -5 and -7 dB turned positive;
-#: 256 px: +0.86 against +0.75).
-ALBEDO_MISFIT_MAX = 0.16
+#: single-scan albedo. Chosen with the default estimator (the scans' mean over the tilt factor) on synthetic training
+#: sets (seeds 970000-970029 and 971000-971029, not the benchmark's): of 0.16, 0.32, 0.64 and no gate, 0.32 kept the
+#: mean gain (+1.72 / +1.52 dB over the scan against +1.74 / +1.47 ungated) with fewer sets losing to the scan (4 / 5
+#: against 6 / 6).
+ALBEDO_MISFIT_MAX = 0.32
+#: The gate the photometric fit's own albedo (``albedo_estimator="fit"``) was tuned with (seeds 970000-970029: the fit's
+#: albedo stopped beating the scan above a misfit of about 0.08; of 0.04-0.64, 0.16 gave the best mean gain).
+FIT_MISFIT_MAX = 0.16
 
 
 @dataclass(frozen=True)
@@ -40,8 +43,11 @@ class MeasureOptions:
     shadow_ratio : a darkest observation under this share of its predicted light is a shadow
     lid_spread_px : spread of the lid light that crosses the sheet twice (two backings)
     ridge : pull of the photometric tilt toward flat (`usdmat.measure.photometric.solve`); 0: plain least squares
-    albedo_misfit_max : per-pixel albedo gate (`ALBEDO_MISFIT_MAX`); None ships the photometric albedo wherever it
-        was fitted
+    albedo_misfit_max : per-pixel albedo gate (`ALBEDO_MISFIT_MAX`; `FIT_MISFIT_MAX` is the one the "fit" estimator
+        was tuned with); None ships the measured albedo wherever it was measured
+    albedo_estimator : four or more turns: "mean" (the mean of the scans, brightened for the fit's tilt less its
+        noise: `usdmat.measure.photometric.tilt_factor`) or "fit" (the photometric fit's own albedo, gated by its
+        misfit)
     """
 
     lamp_incidence_deg: float | None = None
@@ -52,6 +58,7 @@ class MeasureOptions:
     lid_spread_px: float = 3.0
     ridge: float = 0.0
     albedo_misfit_max: float | None = ALBEDO_MISFIT_MAX
+    albedo_estimator: str = "mean"
 
     def __post_init__(self) -> None:
         from usdmat.measure.lamp import SIDES
@@ -62,6 +69,9 @@ class MeasureOptions:
             raise InputError(f"lamp side must be one of {', '.join(SIDES)}, got {self.lamp_side!r}")
         if not 0 <= self.max_turn_error_deg <= 30:
             raise InputError(f"max_turn_error_deg must lie in [0, 30], got {self.max_turn_error_deg!r}")
+        if self.albedo_estimator not in ALBEDO_ESTIMATORS:
+            raise InputError(f"albedo_estimator must be one of {', '.join(ALBEDO_ESTIMATORS)}, "
+                             f"got {self.albedo_estimator!r}")
         if self.albedo_misfit_max is not None and not self.albedo_misfit_max > 0:
             raise InputError(f"albedo_misfit_max must be > 0 or None, got {self.albedo_misfit_max!r}")
         if not 0 < self.ring_tol < 1 or not 0 < self.shadow_ratio < 1 or self.lid_spread_px < 0 or self.ridge < 0:
@@ -91,35 +101,68 @@ class Measurement:
 #: (as in `usdmat.measure.photometric.solve`).
 PAIR_SATURATION = 0.98
 
+#: The four-turn albedo estimators (`MeasureOptions.albedo_estimator`).
+ALBEDO_ESTIMATORS = ("mean", "fit")
 
-def _pair_mean(images, valid, region, out, *, saturation=PAIR_SATURATION, band_rows=256) -> np.ndarray:
-    """The half-turn pair's albedo: the mean of its two registered scans, written into ``out`` in place.
+
+def _scan_mean(images, valid, region, out, *, saturation=PAIR_SATURATION, band_rows=256, lights=None):
+    """The mean of the registered scans where every one sees the sample and none is clipped, into ``out``.
+
+    Under lamps spread evenly around the sample (a half turn along one axis, quarter turns all round) the
+    directional shading cancels in the mean: a Lambertian pixel reads ``A·n_z``.
 
     Parameters
     ----------
-    images : two (H, W, 3) float32 row-sliceable scans, linear, calibrated (white sheet = 1), scan 0's frame
-    valid : two (H, W) bool row-sliceable masks (where each scan has data)
-    region : (H, W) bool, the sample
+    images : K (H, W, 3) float32 row-sliceable scans, linear, calibrated (white sheet = 1), scan 0's frame
+    valid : K (H, W) bool row-sliceable masks (where each scan has data)
+    region : (H, W) bool, the pixels to fill
     out : (H, W, 3) float32, written where the returned mask is True (band by band: no full-size copies)
     saturation : observations at or above this in any channel are not used
+    lights : (K, 3) lamp directions, K >= 4, or None; given, the plain fit's tilt and residual per pixel are
+        returned too (`usdmat.measure.photometric.plain_tilt`, 0 where the mean was not taken)
 
     Returns
     -------
-    (H, W) bool, the pixels given the pair's mean (both scans seen there, neither clipped, on the sample)
+    (H, W) bool, the pixels given the mean; with ``lights``, also (H, W) float32 ``t2`` and ``r2``
     """
-    h = out.shape[0]
-    used = np.zeros(out.shape[:2], bool)
+    from usdmat.measure.photometric import plain_tilt
+
+    h, w = out.shape[:2]
+    used = np.zeros((h, w), bool)
+    t2 = r2 = None
+    if lights is not None:
+        t2, r2 = np.zeros((h, w), np.float32), np.zeros((h, w), np.float32)
+    luma = np.array([0.2126, 0.7152, 0.0722], np.float32)
     for r0 in range(0, h, band_rows):
         r1 = min(r0 + band_rows, h)
-        a = np.asarray(images[0][r0:r1], np.float32)
-        b = np.asarray(images[1][r0:r1], np.float32)
-        ok = (np.asarray(valid[0][r0:r1]) & np.asarray(valid[1][r0:r1]) & region[r0:r1]
-              & (a.max(-1) < saturation) & (b.max(-1) < saturation))
-        a += b
-        a *= np.float32(0.5)
-        out[r0:r1][ok] = a[ok]
+        ok = region[r0:r1].copy()
+        total = None
+        lum = []
+        for im, v in zip(images, valid):
+            a = np.asarray(im[r0:r1], np.float32)
+            ok &= np.asarray(v[r0:r1]) & (a.max(-1) < saturation)
+            if lights is not None:
+                lum.append(a @ luma)
+            total = a.copy() if total is None else np.add(total, a, out=total)
+        total *= np.float32(1.0 / len(images))
+        out[r0:r1][ok] = total[ok]
         used[r0:r1] = ok
-    return used
+        if lights is not None and ok.any():
+            bt, br = plain_tilt(np.stack([x[ok] for x in lum]), lights)
+            t2[r0:r1][ok], r2[r0:r1][ok] = bt, br
+    return used if lights is None else (used, t2, r2)
+
+
+def _apply_tilt_factor(albedo, t2, r2, used, lights, band_rows=256) -> None:
+    """Brighten the scans' mean (``albedo`` where ``used``, in place) for the fit's tilt (`tilt_factor`)."""
+    from usdmat.measure.photometric import tilt_factor
+
+    lum = albedo @ np.array([0.2126, 0.7152, 0.0722], np.float32)
+    factor = tilt_factor(t2, r2, lum, used, lights)
+    del lum
+    for r0 in range(0, albedo.shape[0], band_rows):
+        band = albedo[r0:r0 + band_rows]
+        band *= np.where(used[r0:r0 + band_rows], factor[r0:r0 + band_rows], np.float32(1.0))[..., None]
 
 
 def _map_record(source: str, confidence: float, reason: str, **more) -> dict:
@@ -224,8 +267,19 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
         albedo, normal = ps.albedo, ps.normal  # the fit's own arrays, filled in place below
         photometric = ps.summary(region)
         albedo_measured = measured.copy()
+        mean_used = None
+        if len(turned) >= 4 and opts.albedo_estimator == "mean":
+            # the scans' mean is A·n_z wherever all of them see the pixel: their directional shading cancels.
+            # Where a scan is missing or clipped the fit rests on three lamps, with no redundancy to tell shading
+            # from albedo: those pixels take the fallback
+            mean_used, tilt2, resid2 = _scan_mean(images, valid, measured, albedo, lights=lights)
+            albedo_measured = mean_used.copy()
+            photometric["albedo_estimator"] = {"estimator": "mean of the scans over the fit's tilt factor",
+                                               "share": round(float(mean_used.sum()) / max(int(measured.sum()), 1),
+                                                              5)}
         if ps.misfit is not None and len(turned) >= 4 and opts.albedo_misfit_max is not None:
-            # do no harm, per pixel, from the fit's own misfit (no truth at run time)
+            # do no harm, per pixel, from the fit's own misfit (no truth at run time): misregistration, gloss and
+            # shadows break the Lambertian model in the mean as in the fit
             albedo_measured &= ~(np.nan_to_num(ps.misfit, nan=0.0) > opts.albedo_misfit_max)
             passed = float(albedo_measured.sum()) / max(int(measured.sum()), 1)
             photometric["albedo_gate"] = {"misfit_max": opts.albedo_misfit_max, "passed_share": round(passed, 5)}
@@ -236,11 +290,12 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
             # opposite lamps of one incidence (the shading along the lamp's axis cancels); on training sets it
             # beat the scan itself where the fit's min-norm albedo lost up to 7 dB (docs/measured_capture.md)
             measured = np.zeros(shape, bool)
-            albedo_measured = _pair_mean(images, valid, region, albedo, saturation=PAIR_SATURATION)
+            albedo_measured = _scan_mean(images, valid, region, albedo, saturation=PAIR_SATURATION)
             photometric = {**photometric, "shipped": "albedo only (mean of the pair)",
                            "why_not": "a half-turn pair's normals measure the tilt along the lamp's axis only"}
     else:
         ps = None
+        mean_used = None
         measured = np.zeros(shape, bool)
         albedo_measured = measured
         albedo = np.array(images[0][0:shape[0]], np.float32)
@@ -254,6 +309,9 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
     # (at 22 MP they are 0.4 GB)
     partial = ps is not None and ps.partial
     del images, valid, ps
+    if mean_used is not None:
+        _apply_tilt_factor(albedo, tilt2, resid2, mean_used, lights)
+        del tilt2, resid2
 
     fill = region & ~measured
     fill_albedo = region & ~albedo_measured
@@ -291,9 +349,15 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
     if share > 0:
         why = f"photometric stereo over {len(turned)} turned scans; the other {1 - share:.1%} of the sample: {fallback}"
         gate = photometric.get("albedo_gate") if photometric else None
-        why_albedo = (f"photometric stereo over {len(turned)} turned scans where the Lambertian fit holds (misfit <= "
-                      f"{opts.albedo_misfit_max:g}); the other {1 - albedo_share:.1%} of the sample: {fallback}"
-                      if gate else why)
+        why_albedo = why
+        if mean_used is not None:
+            why_albedo = (f"the mean of the {len(turned)} turned scans (their directional shading cancels), brightened "
+                          f"for the fit's tilt less its noise, where all of them see the sample"
+                          + (f" and the Lambertian fit holds (misfit <= {opts.albedo_misfit_max:g})" if gate else "")
+                          + f"; the other {1 - albedo_share:.1%} of the sample: {fallback}")
+        elif gate:
+            why_albedo = (f"photometric stereo over {len(turned)} turned scans where the Lambertian fit holds (misfit "
+                          f"<= {opts.albedo_misfit_max:g}); the other {1 - albedo_share:.1%} of the sample: {fallback}")
         albedo_src = "measured" if albedo_share > 0 else ("estimated" if est is not None else "default")
         maps = {"albedo": _map_record(albedo_src, albedo_share, why_albedo),
                 "normal": _map_record("measured", share, why + ("; two scans measure the tilt along the lamp's "

@@ -23,7 +23,7 @@ import numpy as np
 
 from usdmat.errors import InputError
 
-__all__ = ["PhotometricResult", "solve"]
+__all__ = ["TILT_FACTOR_MAX", "PhotometricResult", "plain_tilt", "solve", "tilt_factor"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -225,3 +225,72 @@ def solve(images, valid, lights: np.ndarray, *, ring_tol: float = 0.06, shadow_r
         misfit[r0:r1] = np.where(ok, mf, np.nan).reshape(rows, w)
     return PhotometricResult(albedo, normal, measured, used_n, glint, shadow, excess, residual, k == 2, lights,
                              misfit)
+
+
+#: The most a pixel's mean is brightened for its tilt (a tilt of 48 degrees): beyond it the tilt is more likely
+#: noise or gloss than relief.
+TILT_FACTOR_MAX = 1.5
+
+
+def plain_tilt(y: np.ndarray, lights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The plain least-squares tilt and residual of K >= 4 observations per pixel (no rejection).
+
+    y : (K, N) float32 linear luminance; lights : (K, 3) unit lamp directions. Returns ``t2`` = |g_xy|² / g_z²
+    and ``r2``, the squared norm of the residual (calibrated units²), both (N,) float32."""
+    lights = np.asarray(lights, np.float64)
+    scaled = lights / lights[:, 2:3]
+    g = np.linalg.pinv(scaled).astype(np.float32) @ y
+    fit = y - scaled.astype(np.float32) @ g
+    t2 = (g[0] ** 2 + g[1] ** 2) / np.maximum(g[2], np.float32(1e-4)) ** 2
+    return t2.astype(np.float32, copy=False), (fit * fit).sum(0).astype(np.float32, copy=False)
+
+
+def tilt_factor(t2: np.ndarray, r2: np.ndarray, mean_luminance: np.ndarray, used: np.ndarray,
+                lights: np.ndarray, *, noise_sigma_px: float = 1.0, smooth_sigma_px: float = 2.0,
+                cap: float = TILT_FACTOR_MAX) -> np.ndarray:
+    """The factor that turns the mean of four or more turned scans into an albedo.
+
+    Under lamps spread evenly around the sample (quarter turns) a Lambertian pixel's mean reading is ``A n_z``:
+    the directional shading cancels, whatever the tilt, and the noise of the four scans is averaged. What is
+    left is the tilt's darkening, ``1 / n_z = sqrt(1 + t²)`` with ``t² = |g_xy|² / g_z²`` from the plain fit.
+    That tilt carries the scans' disagreement (noise, misregistration, gloss) amplified by ``1 / tan θ``, which
+    brightens ``|g|`` on average, so the expected share of it is taken out first: the observations' noise
+    variance is the local mean of the least-squares residual (four lamps, three unknowns: one degree of
+    freedom per pixel), and its share of ``|g_xy|²`` is that variance times the trace of ``(LᵀL)⁻¹``'s tilt
+    block. The factor is then capped and smoothed (the per-pixel tilt is the noisiest part of the fit).
+
+    Parameters
+    ----------
+    t2, r2 : (H, W) float32, `plain_tilt`'s tilt and squared residual per pixel (consumed: used as scratch)
+    mean_luminance : (H, W) float32, linear luminance of the scans' mean (``g_z`` for evenly spread lamps)
+    used : (H, W) bool, the pixels the mean was taken at (every scan seen there, none clipped)
+    lights : (K, 3) unit lamp directions (K >= 4)
+    noise_sigma_px, smooth_sigma_px : Gaussian windows of the noise estimate and of the factor
+    cap : the factor's upper bound
+
+    Returns
+    -------
+    (H, W) float32 >= 1
+    """
+    from scipy.ndimage import gaussian_filter
+
+    lights = np.asarray(lights, np.float64)
+    scaled = lights / lights[:, 2:3]
+    cov = np.linalg.inv(scaled.T @ scaled)
+    tilt_noise = np.float32(cov[0, 0] + cov[1, 1])  # |g_xy|² gained per unit of observation noise variance
+    r2[~used] = 0.0
+    weight = gaussian_filter(used.astype(np.float32), noise_sigma_px)
+    noise = gaussian_filter(r2, noise_sigma_px)
+    del r2
+    noise /= np.maximum(weight, np.float32(1e-3))
+    del weight
+    noise *= tilt_noise
+    noise /= np.maximum(mean_luminance, np.float32(1e-4)) ** 2
+    t2 -= noise
+    del noise
+    np.maximum(t2, 0.0, out=t2)
+    t2 += 1
+    factor = np.sqrt(t2, out=t2)
+    np.minimum(factor, np.float32(cap), out=factor)
+    factor[~used] = 1.0
+    return gaussian_filter(factor, smooth_sigma_px).astype(np.float32, copy=False)
