@@ -199,39 +199,49 @@ def _tilted_plane(tilt_deg=20.0, incidence=30.0, size=64, noise=0.0, seed=0):
     return images, lights, albedo, normal
 
 
-def _mean_albedo(images, lights):
-    from usdmat.measure.build import _apply_tilt_factor, _scan_mean
+def _mean_albedo(images, lights, normal=None):
+    from usdmat.measure.build import _apply_tilt, _scan_mean
 
     h, w = images[0].shape[:2]
     out = np.zeros((h, w, 3), np.float32)
-    used, t2, r2 = _scan_mean(images, [np.ones((h, w), bool)] * 4, np.ones((h, w), bool), out, lights=lights)
+    tilt = _scan_mean(images, [np.ones((h, w), bool)] * 4, np.ones((h, w), bool), out, lights=lights)
     mean = out.copy()
-    _apply_tilt_factor(out, t2, r2, used, lights)
-    return used, mean, out
+    normal = np.zeros((h, w, 3), np.float32) if normal is None else normal
+    _apply_tilt(out, normal, tilt, lights, brighten=True)
+    return tilt[0], mean, out
 
 
 def test_mean_of_quarter_turns_cancels_the_shading_and_the_tilt_factor_restores_the_albedo():
     images, lights, albedo, normal = _tilted_plane()
-    used, mean, out = _mean_albedo(images, lights)
+    fitted = normal.copy()
+    used, mean, out = _mean_albedo(images, lights, fitted)
     assert used.all()
     # the mean reads A·n_z exactly (lamps spread evenly), the factor gives back 1/n_z
     np.testing.assert_allclose(mean, albedo * normal[..., 2:3], rtol=1e-5)
     np.testing.assert_allclose(out, albedo, rtol=1e-4)
+    # exact observations: no noise, so the measured tilt is kept whole
+    np.testing.assert_allclose(fitted, normal, atol=1e-5)
+
+
+def _noise_and_tilt(tilt_deg, noise, size=96):
+    from usdmat.measure.build import _scan_mean
+    from usdmat.measure.photometric import tilt_noise
+
+    images, lights, albedo, _ = _tilted_plane(tilt_deg=tilt_deg, incidence=15.0, noise=noise, size=size)
+    h, w = albedo.shape[:2]
+    out = np.zeros((h, w, 3), np.float32)
+    used, t2, r2, lum = _scan_mean(images, [np.ones((h, w), bool)] * 4, np.ones((h, w), bool), out, lights=lights)
+    return used, t2, tilt_noise(r2.copy(), lum, used, lights), out, images, lights
 
 
 def test_tilt_factor_takes_the_noise_share_out_of_the_tilt():
-    from usdmat.measure.build import _scan_mean
     from usdmat.measure.photometric import tilt_factor
 
     # a flat sheet under noise: any tilt the fit sees is noise, so the factor should stay near 1, where the
     # uncorrected 1/n_z of the noisy fit brightens it (CIS-like lamp: tilt noise amplified by 1 / tan 15°)
-    images, lights, albedo, _ = _tilted_plane(tilt_deg=0.0, incidence=15.0, noise=0.03, size=96)
-    h, w = albedo.shape[:2]
-    out = np.zeros((h, w, 3), np.float32)
-    used, t2, r2 = _scan_mean(images, [np.ones((h, w), bool)] * 4, np.ones((h, w), bool), out, lights=lights)
+    _, t2, noise, _, _, _ = _noise_and_tilt(0.0, 0.03)
     uncorrected = np.minimum(np.sqrt(1 + t2), 1.5)
-    lum = out @ np.array([0.2126, 0.7152, 0.0722], np.float32)
-    factor = tilt_factor(t2.copy(), r2, lum, used, lights)
+    factor = tilt_factor(t2.copy(), noise, used)
     inner = (slice(8, -8), slice(8, -8))
     bias_before = float(uncorrected[inner].mean() - 1)
     bias_after = float(factor[inner].mean() - 1)
@@ -239,7 +249,20 @@ def test_tilt_factor_takes_the_noise_share_out_of_the_tilt():
     # (not all of it: the clipped, smoothed one-degree-of-freedom estimate keeps some; measured 0.0066 of 0.016)
     assert 0 <= bias_after < 0.5 * bias_before
     # a real tilt survives the correction: 20° under the same noise keeps most of its 1/cos 20° = 1.064
-    images, lights, albedo, _ = _tilted_plane(tilt_deg=20.0, incidence=15.0, noise=0.03, size=96)
+    _, _, _, _, images, lights = _noise_and_tilt(20.0, 0.03)
     used, mean, corrected = _mean_albedo(images, lights)
     ratio = float((corrected[inner] / np.maximum(mean[inner], 1e-4)).mean())
     assert abs(ratio - 1 / np.cos(np.radians(20))) < 0.01
+
+
+def test_tilt_shrink_sends_noise_to_flat_and_keeps_relief():
+    from usdmat.measure.photometric import tilt_shrink
+
+    inner = (slice(8, -8), slice(8, -8))
+    # a flat sheet under noise (2 % of its albedo): what tilt the fit measures is noise, and most of it goes
+    _, t2, noise, _, _, _ = _noise_and_tilt(0.0, 0.01)
+    assert float(tilt_shrink(t2, noise)[inner].mean()) < 0.3
+    # a 20° tilt under the same noise is mostly kept (its t² is about 12 times the noise share)
+    _, t2, noise, _, _, _ = _noise_and_tilt(20.0, 0.01)
+    weight = tilt_shrink(t2, noise)[inner]
+    assert float(weight.mean()) > 0.85 and float(weight.min()) > 0.7

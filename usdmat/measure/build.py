@@ -15,6 +15,7 @@ import numpy as np
 
 from usdmat.errors import InputError
 from usdmat.material import Svbsdf
+from usdmat.measure.photometric import TILT_SHRINK_STRENGTH
 
 __all__ = ["ALBEDO_ESTIMATORS", "ALBEDO_MISFIT_MAX", "FIT_MISFIT_MAX", "PAIR_SATURATION", "MeasureOptions", "Measurement", "measure_set"]
 
@@ -116,22 +117,24 @@ def _scan_mean(images, valid, region, out, *, saturation=PAIR_SATURATION, band_r
     images : K (H, W, 3) float32 row-sliceable scans, linear, calibrated (white sheet = 1), scan 0's frame
     valid : K (H, W) bool row-sliceable masks (where each scan has data)
     region : (H, W) bool, the pixels to fill
-    out : (H, W, 3) float32, written where the returned mask is True (band by band: no full-size copies)
+    out : (H, W, 3) float32, written where the returned mask is True (band by band: no full-size copies), or None
+        (with ``lights``: only the figures below)
     saturation : observations at or above this in any channel are not used
-    lights : (K, 3) lamp directions, K >= 4, or None; given, the plain fit's tilt and residual per pixel are
-        returned too (`usdmat.measure.photometric.plain_tilt`, 0 where the mean was not taken)
+    lights : (K, 3) lamp directions, K >= 4, or None; given, the plain fit's tilt and residual per pixel
+        (`usdmat.measure.photometric.plain_tilt`) and the mean's luminance are returned too (0 where the mean was
+        not taken)
 
     Returns
     -------
-    (H, W) bool, the pixels given the mean; with ``lights``, also (H, W) float32 ``t2`` and ``r2``
+    (H, W) bool, the pixels given the mean; with ``lights``, also (H, W) float32 ``t2``, ``r2`` and luminance
     """
     from usdmat.measure.photometric import plain_tilt
 
-    h, w = out.shape[:2]
+    h, w = region.shape
     used = np.zeros((h, w), bool)
-    t2 = r2 = None
+    t2 = r2 = lum_mean = None
     if lights is not None:
-        t2, r2 = np.zeros((h, w), np.float32), np.zeros((h, w), np.float32)
+        t2, r2, lum_mean = (np.zeros((h, w), np.float32) for _ in range(3))
     luma = np.array([0.2126, 0.7152, 0.0722], np.float32)
     for r0 in range(0, h, band_rows):
         r1 = min(r0 + band_rows, h)
@@ -143,26 +146,40 @@ def _scan_mean(images, valid, region, out, *, saturation=PAIR_SATURATION, band_r
             ok &= np.asarray(v[r0:r1]) & (a.max(-1) < saturation)
             if lights is not None:
                 lum.append(a @ luma)
-            total = a.copy() if total is None else np.add(total, a, out=total)
-        total *= np.float32(1.0 / len(images))
-        out[r0:r1][ok] = total[ok]
+            if out is not None:
+                total = a.copy() if total is None else np.add(total, a, out=total)
+        if out is not None:
+            total *= np.float32(1.0 / len(images))
+            out[r0:r1][ok] = total[ok]
         used[r0:r1] = ok
         if lights is not None and ok.any():
-            bt, br = plain_tilt(np.stack([x[ok] for x in lum]), lights)
-            t2[r0:r1][ok], r2[r0:r1][ok] = bt, br
-    return used if lights is None else (used, t2, r2)
+            y = np.stack([x[ok] for x in lum])
+            bt, br = plain_tilt(y, lights)
+            t2[r0:r1][ok], r2[r0:r1][ok], lum_mean[r0:r1][ok] = bt, br, y.mean(0)
+    return used if lights is None else (used, t2, r2, lum_mean)
 
 
-def _apply_tilt_factor(albedo, t2, r2, used, lights, band_rows=256) -> None:
-    """Brighten the scans' mean (``albedo`` where ``used``, in place) for the fit's tilt (`tilt_factor`)."""
-    from usdmat.measure.photometric import tilt_factor
+def _apply_tilt(albedo, normal, tilt, lights, *, brighten: bool, band_rows=256) -> float:
+    """What the plain fit's tilt says, in place: the normals' tilt shrunk toward flat where it is mostly the
+    scans' noise (`tilt_shrink`), and with ``brighten`` the scans' mean (``albedo`` where used) brightened by the
+    tilt factor (`tilt_factor`). ``tilt`` is `_scan_mean`'s (used, t2, r2, luminance), consumed. Returns the mean
+    shrink weight over the used pixels."""
+    from usdmat.measure.photometric import tilt_factor, tilt_noise, tilt_shrink
 
-    lum = albedo @ np.array([0.2126, 0.7152, 0.0722], np.float32)
-    factor = tilt_factor(t2, r2, lum, used, lights)
-    del lum
-    for r0 in range(0, albedo.shape[0], band_rows):
-        band = albedo[r0:r0 + band_rows]
-        band *= np.where(used[r0:r0 + band_rows], factor[r0:r0 + band_rows], np.float32(1.0))[..., None]
+    used, t2, r2, lum = tilt
+    noise = tilt_noise(r2, lum, used, lights)
+    del r2, lum
+    weight = tilt_shrink(t2, noise)
+    kept = float(weight[used].mean()) if used.any() else 1.0
+    for r0 in range(0, normal.shape[0], band_rows):
+        normal[r0:r0 + band_rows, :, :2] *= weight[r0:r0 + band_rows, :, None]
+    del weight
+    if brighten:
+        factor = tilt_factor(t2, noise, used)
+        for r0 in range(0, albedo.shape[0], band_rows):
+            band = albedo[r0:r0 + band_rows]
+            band *= np.where(used[r0:r0 + band_rows], factor[r0:r0 + band_rows], np.float32(1.0))[..., None]
+    return kept
 
 
 def _map_record(source: str, confidence: float, reason: str, **more) -> dict:
@@ -268,15 +285,20 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
         photometric = ps.summary(region)
         albedo_measured = measured.copy()
         mean_used = None
-        if len(turned) >= 4 and opts.albedo_estimator == "mean":
+        tilt = None
+        if len(turned) >= 4:
             # the scans' mean is A·n_z wherever all of them see the pixel: their directional shading cancels.
             # Where a scan is missing or clipped the fit rests on three lamps, with no redundancy to tell shading
-            # from albedo: those pixels take the fallback
-            mean_used, tilt2, resid2 = _scan_mean(images, valid, measured, albedo, lights=lights)
-            albedo_measured = mean_used.copy()
-            photometric["albedo_estimator"] = {"estimator": "mean of the scans over the fit's tilt factor",
-                                               "share": round(float(mean_used.sum()) / max(int(measured.sum()), 1),
-                                                              5)}
+            # from albedo: those pixels take the fallback. The plain fit's tilt and residual there also say how
+            # much of the measured tilt is the scans' noise
+            mean = opts.albedo_estimator == "mean"
+            tilt = _scan_mean(images, valid, measured, albedo if mean else None, lights=lights)
+            if mean:
+                mean_used = tilt[0]
+                albedo_measured = mean_used.copy()
+                photometric["albedo_estimator"] = {"estimator": "mean of the scans over the fit's tilt factor",
+                                                   "share": round(float(mean_used.sum()) / max(int(measured.sum()),
+                                                                                               1), 5)}
         if ps.misfit is not None and len(turned) >= 4 and opts.albedo_misfit_max is not None:
             # do no harm, per pixel, from the fit's own misfit (no truth at run time): misregistration, gloss and
             # shadows break the Lambertian model in the mean as in the fit
@@ -296,6 +318,7 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
     else:
         ps = None
         mean_used = None
+        tilt = None
         measured = np.zeros(shape, bool)
         albedo_measured = measured
         albedo = np.array(images[0][0:shape[0]], np.float32)
@@ -309,9 +332,10 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
     # (at 22 MP they are 0.4 GB)
     partial = ps is not None and ps.partial
     del images, valid, ps
-    if mean_used is not None:
-        _apply_tilt_factor(albedo, tilt2, resid2, mean_used, lights)
-        del tilt2, resid2
+    if tilt is not None:
+        kept = _apply_tilt(albedo, normal, tilt, lights, brighten=mean_used is not None)
+        photometric["tilt_shrink"] = {"strength": TILT_SHRINK_STRENGTH, "mean_weight": round(kept, 5)}
+        del tilt
 
     fill = region & ~measured
     fill_albedo = region & ~albedo_measured
@@ -361,7 +385,9 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
         albedo_src = "measured" if albedo_share > 0 else ("estimated" if est is not None else "default")
         maps = {"albedo": _map_record(albedo_src, albedo_share, why_albedo),
                 "normal": _map_record("measured", share, why + ("; two scans measure the tilt along the lamp's "
-                                                                "axis only" if partial else ""))}
+                                                                "axis only" if partial else "")
+                                      + ("; the tilt shrunk toward flat where the scans' disagreement explains it"
+                                         if "tilt_shrink" in photometric else ""))}
         if not lamp_known:
             maps["normal"] = _map_record("estimated" if est is not None else "default", 0.0,
                                          "the lamp's side is unknown (no --lamp-side, none in the scanner profile, "

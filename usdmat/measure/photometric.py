@@ -23,7 +23,8 @@ import numpy as np
 
 from usdmat.errors import InputError
 
-__all__ = ["TILT_FACTOR_MAX", "PhotometricResult", "plain_tilt", "solve", "tilt_factor"]
+__all__ = ["TILT_FACTOR_MAX", "TILT_SHRINK_STRENGTH", "PhotometricResult", "plain_tilt", "solve", "tilt_factor",
+           "tilt_noise", "tilt_shrink"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -245,28 +246,58 @@ def plain_tilt(y: np.ndarray, lights: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return t2.astype(np.float32, copy=False), (fit * fit).sum(0).astype(np.float32, copy=False)
 
 
-def tilt_factor(t2: np.ndarray, r2: np.ndarray, mean_luminance: np.ndarray, used: np.ndarray,
-                lights: np.ndarray, *, noise_sigma_px: float = 1.0, smooth_sigma_px: float = 2.0,
+def tilt_noise(r2: np.ndarray, mean_luminance: np.ndarray, used: np.ndarray, lights: np.ndarray, *,
+               sigma_px: float = 1.0) -> np.ndarray:
+    """The share of the plain fit's ``t²`` that the scans' disagreement alone would give, per pixel.
+
+    Four lamps give four readings of three unknowns, so each pixel's least-squares residual has one degree of
+    freedom: its local mean (Gaussian window ``sigma_px``) estimates the observations' noise variance, whatever
+    causes it (sensor noise, resampling of pixel-scale relief, gloss, misregistration). That variance enters
+    ``|g_xy|²`` times the trace of ``(LᵀL)⁻¹``'s tilt block (``1 / tan² θ`` for quarter turns at incidence θ).
+
+    Parameters
+    ----------
+    r2 : (H, W) float32, `plain_tilt`'s squared residual (0 where not ``used``; consumed: used as scratch)
+    mean_luminance : (H, W) float32, linear luminance of the scans' mean (``g_z`` for evenly spread lamps)
+    used : (H, W) bool, the pixels that have four readings
+    lights : (K, 3) unit lamp directions (K >= 4)
+
+    Returns
+    -------
+    (H, W) float32, in the units of ``t²`` (0 where nothing was observed near)
+    """
+    from scipy.ndimage import gaussian_filter
+
+    lights = np.asarray(lights, np.float64)
+    scaled = lights / lights[:, 2:3]
+    cov = np.linalg.inv(scaled.T @ scaled)
+    r2[~used] = 0.0
+    weight = gaussian_filter(used.astype(np.float32), sigma_px)
+    noise = gaussian_filter(r2, sigma_px)
+    noise /= np.maximum(weight, np.float32(1e-3))
+    del weight
+    noise *= np.float32(cov[0, 0] + cov[1, 1])
+    noise /= np.maximum(mean_luminance, np.float32(1e-4)) ** 2
+    return noise
+
+
+def tilt_factor(t2: np.ndarray, noise: np.ndarray, used: np.ndarray, *, smooth_sigma_px: float = 2.0,
                 cap: float = TILT_FACTOR_MAX) -> np.ndarray:
     """The factor that turns the mean of four or more turned scans into an albedo.
 
     Under lamps spread evenly around the sample (quarter turns) a Lambertian pixel's mean reading is ``A n_z``:
     the directional shading cancels, whatever the tilt, and the noise of the four scans is averaged. What is
     left is the tilt's darkening, ``1 / n_z = sqrt(1 + t²)`` with ``t² = |g_xy|² / g_z²`` from the plain fit.
-    That tilt carries the scans' disagreement (noise, misregistration, gloss) amplified by ``1 / tan θ``, which
-    brightens ``|g|`` on average, so the expected share of it is taken out first: the observations' noise
-    variance is the local mean of the least-squares residual (four lamps, three unknowns: one degree of
-    freedom per pixel), and its share of ``|g_xy|²`` is that variance times the trace of ``(LᵀL)⁻¹``'s tilt
-    block. The factor is then capped and smoothed (the per-pixel tilt is the noisiest part of the fit).
+    That tilt carries the scans' disagreement amplified by ``1 / tan θ``, which brightens ``|g|`` on average, so
+    its expected share (`tilt_noise`) is taken out first; the factor is then capped and smoothed (the per-pixel
+    tilt is the noisiest part of the fit).
 
     Parameters
     ----------
-    t2, r2 : (H, W) float32, `plain_tilt`'s tilt and squared residual per pixel (consumed: used as scratch)
-    mean_luminance : (H, W) float32, linear luminance of the scans' mean (``g_z`` for evenly spread lamps)
+    t2 : (H, W) float32, `plain_tilt`'s tilt per pixel (consumed: used as scratch)
+    noise : (H, W) float32, `tilt_noise`
     used : (H, W) bool, the pixels the mean was taken at (every scan seen there, none clipped)
-    lights : (K, 3) unit lamp directions (K >= 4)
-    noise_sigma_px, smooth_sigma_px : Gaussian windows of the noise estimate and of the factor
-    cap : the factor's upper bound
+    smooth_sigma_px, cap : the factor's Gaussian smoothing and upper bound
 
     Returns
     -------
@@ -274,23 +305,44 @@ def tilt_factor(t2: np.ndarray, r2: np.ndarray, mean_luminance: np.ndarray, used
     """
     from scipy.ndimage import gaussian_filter
 
-    lights = np.asarray(lights, np.float64)
-    scaled = lights / lights[:, 2:3]
-    cov = np.linalg.inv(scaled.T @ scaled)
-    tilt_noise = np.float32(cov[0, 0] + cov[1, 1])  # |g_xy|² gained per unit of observation noise variance
-    r2[~used] = 0.0
-    weight = gaussian_filter(used.astype(np.float32), noise_sigma_px)
-    noise = gaussian_filter(r2, noise_sigma_px)
-    del r2
-    noise /= np.maximum(weight, np.float32(1e-3))
-    del weight
-    noise *= tilt_noise
-    noise /= np.maximum(mean_luminance, np.float32(1e-4)) ** 2
     t2 -= noise
-    del noise
     np.maximum(t2, 0.0, out=t2)
     t2 += 1
     factor = np.sqrt(t2, out=t2)
     np.minimum(factor, np.float32(cap), out=factor)
     factor[~used] = 1.0
     return gaussian_filter(factor, smooth_sigma_px).astype(np.float32, copy=False)
+
+
+#: How many times the noise share a pixel's measured tilt must exceed before it is kept whole (`tilt_shrink`).
+TILT_SHRINK_STRENGTH = 2.0
+
+
+def tilt_shrink(t2: np.ndarray, noise: np.ndarray, *, strength: float = TILT_SHRINK_STRENGTH,
+                smooth_sigma_px: float = 2.0) -> np.ndarray:
+    """A weight in [0, 1] on the measured normals' tilt: toward flat where the tilt is mostly the scans' noise.
+
+    A Wiener-style shrink, ``w = max(0, 1 - strength · noise / t²)`` on the local mean of ``t²`` (Gaussian
+    ``smooth_sigma_px``), then smoothed alike: where the measured tilt is no larger than what the scans'
+    disagreement alone gives (low relief under noise, gloss, a steep CIS lamp), the normal goes to the flat
+    default instead of shipping noise.
+
+    Parameters
+    ----------
+    t2 : (H, W) float32, `plain_tilt`'s tilt per pixel (not modified)
+    noise : (H, W) float32, `tilt_noise`
+    strength, smooth_sigma_px : as above
+
+    Returns
+    -------
+    (H, W) float32 in [0, 1]
+    """
+    from scipy.ndimage import gaussian_filter
+
+    weight = gaussian_filter(t2, smooth_sigma_px)
+    np.maximum(weight, np.float32(1e-8), out=weight)
+    np.divide(noise, weight, out=weight)
+    weight *= np.float32(-strength)
+    weight += 1
+    np.clip(weight, 0.0, 1.0, out=weight)
+    return gaussian_filter(weight, smooth_sigma_px).astype(np.float32, copy=False)
