@@ -239,7 +239,7 @@ def test_tilt_factor_takes_the_noise_share_out_of_the_tilt():
 
     # a flat sheet under noise: any tilt the fit sees is noise, so the factor should stay near 1, where the
     # uncorrected 1/n_z of the noisy fit brightens it (CIS-like lamp: tilt noise amplified by 1 / tan 15°)
-    _, t2, noise, _, _, _ = _noise_and_tilt(0.0, 0.03)
+    used, t2, noise, _, _, _ = _noise_and_tilt(0.0, 0.03)
     uncorrected = np.minimum(np.sqrt(1 + t2), 1.5)
     factor = tilt_factor(t2.copy(), noise, used)
     inner = (slice(8, -8), slice(8, -8))
