@@ -13,9 +13,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from usdmat.color import luminance
 from usdmat.errors import InputError
 from usdmat.material import Svbsdf
-from usdmat.measure.photometric import TILT_SHRINK_STRENGTH
+from usdmat.measure.photometric import TILT_SHRINK_STRENGTH, plain_tilt, tilt_factor, tilt_noise, tilt_shrink
 
 __all__ = ["ALBEDO_ESTIMATORS", "ALBEDO_MISFIT_MAX", "FIT_MISFIT_MAX", "PAIR_SATURATION", "MeasureOptions", "Measurement", "measure_set"]
 
@@ -128,14 +129,11 @@ def _scan_mean(images, valid, region, out, *, saturation=PAIR_SATURATION, band_r
     -------
     (H, W) bool, the pixels given the mean; with ``lights``, also (H, W) float32 ``t2``, ``r2`` and luminance
     """
-    from usdmat.measure.photometric import plain_tilt
-
     h, w = region.shape
     used = np.zeros((h, w), bool)
     t2 = r2 = lum_mean = None
     if lights is not None:
         t2, r2, lum_mean = (np.zeros((h, w), np.float32) for _ in range(3))
-    luma = np.array([0.2126, 0.7152, 0.0722], np.float32)
     for r0 in range(0, h, band_rows):
         r1 = min(r0 + band_rows, h)
         ok = region[r0:r1].copy()
@@ -145,7 +143,7 @@ def _scan_mean(images, valid, region, out, *, saturation=PAIR_SATURATION, band_r
             a = np.asarray(im[r0:r1], np.float32)
             ok &= np.asarray(v[r0:r1]) & (a.max(-1) < saturation)
             if lights is not None:
-                lum.append(a @ luma)
+                lum.append(luminance(a))
             if out is not None:
                 total = a.copy() if total is None else np.add(total, a, out=total)
         if out is not None:
@@ -164,8 +162,6 @@ def _apply_tilt(albedo, normal, tilt, lights, *, brighten: bool, band_rows=256) 
     scans' noise (`tilt_shrink`), and with ``brighten`` the scans' mean (``albedo`` where used) brightened by the
     tilt factor (`tilt_factor`). ``tilt`` is `_scan_mean`'s (used, t2, r2, luminance), consumed. Returns the mean
     shrink weight over the used pixels."""
-    from usdmat.measure.photometric import tilt_factor, tilt_noise, tilt_shrink
-
     used, t2, r2, lum = tilt
     noise = tilt_noise(r2, lum, used, lights)
     del r2, lum
