@@ -512,6 +512,45 @@ def test_delight_supervised_stage_trains_m_d_alone(tmp_path):
     assert set(tr.export()) == {"delight"}
 
 
+def _diffuse_change(tr) -> float:
+    """Mean |M_D(I_d) - I_d| over the bank: what delighting does to scans that need none."""
+    i_d = torch.from_numpy(tr.bank.arrays["diffuse"].astype(np.float32) / 65535).permute(0, 3, 1, 2)
+    with torch.no_grad():
+        return float((tr.delight_images(i_d) - i_d).abs().mean())
+
+
+def test_identity_term_teaches_m_d_to_leave_diffuse_scans_alone(tmp_path):
+    sup = {"adv": 0.0, "cycle": 0.0, "reverse": 0.0}
+    plain = _trainer(tiny_config("delight", loss=sup, train={"lr": 3e-3}), tmp_path / "plain")
+    kept = _trainer(tiny_config("delight", loss=sup | {"identity": 3.0}, train={"lr": 3e-3}), tmp_path / "kept")
+    for _ in range(12):
+        batch = plain.batch()
+        plain.train_step(batch)
+        log = kept.train_step(batch)
+    assert "identity" in log and "identity" not in plain.train_step(batch)
+    # the same data, seed and steps: only the identity term differs, and it must show
+    assert _diffuse_change(kept) < 0.8 * _diffuse_change(plain)
+
+
+def test_init_starts_from_another_runs_weights(tmp_path):
+    sup = {"adv": 0.0, "cycle": 0.0, "reverse": 0.0}
+    first = _trainer(tiny_config("delight", loss=sup), tmp_path / "first")
+    first.one_step()
+    first.save_checkpoint()
+    ckpt = tmp_path / "first" / "checkpoint.pt"
+    nxt = _trainer(tiny_config("delight", loss=sup | {"identity": 1.0}, train={"init": str(ckpt)}), tmp_path / "n")
+    assert nxt.step == 0
+    for k, v in first.models["M_D"].state_dict().items():
+        assert torch.equal(v, nxt.models["M_D"].state_dict()[k]), k
+    with pytest.raises(ConfigError, match="no checkpoint"):
+        _trainer(tiny_config("delight", train={"init": str(tmp_path / "none.pt")}), tmp_path / "x")
+    with pytest.raises(ConfigError, match="no weights for M_R"):  # the full recipe also needs M_R
+        _trainer(tiny_config("delight", train={"init": str(ckpt)}), tmp_path / "y")
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(ConfigError, match="not a training checkpoint"):
+        _trainer(tiny_config("delight", loss=sup, train={"init": str(tmp_path / "junk.pt")}), tmp_path / "z")
+
+
 def test_identity_init_changes_nothing_at_step_zero(tmp_path):
     tr = _trainer(tiny_config("delight"), tmp_path)
     i_l = torch.from_numpy(tr.bank.arrays["directional"][:2].astype(np.float32) / 65535).permute(0, 3, 1, 2)

@@ -53,6 +53,9 @@ class TrainSection:
     val_every: int = 250
     threads: int = 2
     grad_clip: float = 1.0  # 0: off
+    #: a checkpoint whose model weights start this run (fresh optimisers, step 0): a later stage of a recipe
+    #: grown from an earlier one. "" starts from the initialisation of [model].
+    init: str = ""
 
 
 @dataclass(frozen=True)
@@ -107,7 +110,10 @@ class DelightLoss:
     """λ of the paper's L_im and L_full (section 4.1; the defaults are its tuned values), plus `clean`.
 
     `clean` is the do-no-harm term: it weighs mean |M_D(I_l) − I_l| in image space on the bank's clean samples (little or no shading),
-    where the right answer is to change nothing. `reverse` weighs M_R's own image loss (the paper: 1).
+    where the right answer is to change nothing. `identity` is CycleGAN's identity term on every sample: mean
+    |M_D(I_d) − I_d|, since a scan that is already diffuse needs no delighting; it teaches M_D the difference
+    between the lamp's shading (remove) and shading baked into the albedo (keep). `reverse` weighs M_R's own
+    image loss (the paper: 1).
     """
 
     l1: float = 1.0
@@ -116,6 +122,7 @@ class DelightLoss:
     adv: float = 0.15
     cycle: float = 0.25
     clean: float = 0.0
+    identity: float = 0.0
     #: weight of the reverse direction L_im(I_l, M_R(I_d)); 0 with `cycle` 0 trains M_D alone (the supervised
     #: stage: M_R would only cost time)
     reverse: float = 1.0

@@ -23,8 +23,9 @@ def _capped_psnr(a: np.ndarray, b: np.ndarray) -> float:
 
 
 class DelightTrainer(Trainer):
-    """The paper's cycle-consistent residual delighting (section 4.1) plus a do-no-harm term
-    (`[loss] clean`: on clean samples the delit image should be the input itself).
+    """The paper's cycle-consistent residual delighting (section 4.1) plus two do-no-harm terms: `[loss] clean`
+    (on clean samples the delit image should be the input itself) and `[loss] identity` (M_D(I_d) = I_d on every
+    sample: a diffuse scan needs no delighting).
 
     Losses are computed on sRGB-encoded [0, 1] images (de-standardised network outputs); the networks see
     standardised images (I_l with the directional-set statistics, I_d with the diffuse-set ones).
@@ -109,6 +110,12 @@ class DelightTrainer(Trainer):
                 harm = (out["fake_d"][clean] - i_l[clean]).abs().mean()
                 total = total + w.clean * harm
                 log["clean"] = float(harm.detach())
+            if w.identity > 0:
+                # CycleGAN's identity term: I_d is already diffuse, so M_D must hand it back unchanged.
+                kept = self.delight_images(i_d)
+                same = (kept - i_d).abs().mean()
+                total = total + w.identity * same
+                log["identity"] = float(same.detach())
         gen = [p for k in ("M_D", "M_R") if k in self.models for p in self.models[k].parameters()]
         self._backward_step(total, "G", gen)
         if adv:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import os
+import pickle
 import random
 import sys
 import time
@@ -95,6 +96,8 @@ class Trainer:
         self.optims: dict[str, torch.optim.Optimizer] = {}
         self.scheds: dict[str, torch.optim.lr_scheduler.LRScheduler] = {}
         self.build()
+        if cfg.train.init:
+            self.init_from(cfg.train.init)
         self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp)
         self.step = 0
         self.elapsed = 0.0  # training seconds over all sessions of this run
@@ -193,6 +196,32 @@ class Trainer:
         torch.save(self.state_dict(), tmp)
         os.replace(tmp, path)
         return path
+
+    def init_from(self, path) -> None:
+        """Start from the model weights of another run's checkpoint (`[train] init`): the next stage of a recipe.
+
+        Only the models are taken, and every model this run builds must be in the checkpoint with the same shapes;
+        optimisers, schedules, step and data order start fresh. A `--resume` of this run later restores its own
+        checkpoint over these weights.
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise ConfigError(f"[train] init: no checkpoint at {path}")
+        try:
+            state = torch.load(path, map_location=self.device, weights_only=False)
+            saved = state["models"]
+        except (pickle.UnpicklingError, RuntimeError, EOFError, OSError, KeyError, TypeError) as exc:
+            # a truncated or foreign file: say which, not a pickle traceback
+            raise ConfigError(f"[train] init: {path} is not a training checkpoint ({exc})") from None
+        missing = [k for k in self.models if k not in saved]
+        if missing:
+            raise ConfigError(f"[train] init: {path} has no weights for {', '.join(missing)}")
+        for k, m in self.models.items():
+            try:
+                m.load_state_dict(saved[k])
+            except RuntimeError as exc:
+                raise ConfigError(f"[train] init: {path}: {k} does not fit this [model] ({exc})") from None
+        self.log(f"started from the weights of {path} (step {state.get('step', '?')})")
 
     def load_checkpoint(self, path=None) -> None:
         """Restore a state saved by `save_checkpoint`; the next step is the one the saved run would have taken."""
