@@ -538,17 +538,35 @@ def test_init_starts_from_another_runs_weights(tmp_path):
     first.one_step()
     first.save_checkpoint()
     ckpt = tmp_path / "first" / "checkpoint.pt"
-    nxt = _trainer(tiny_config("delight", loss=sup | {"identity": 1.0}, train={"init": str(ckpt)}), tmp_path / "n")
+    nxt = _trainer(tiny_config("delight", loss=sup | {"identity": 1.0}), tmp_path / "n")
+    nxt.init_from(ckpt)
     assert nxt.step == 0
     for k, v in first.models["M_D"].state_dict().items():
         assert torch.equal(v, nxt.models["M_D"].state_dict()[k]), k
     with pytest.raises(ConfigError, match="no checkpoint"):
-        _trainer(tiny_config("delight", train={"init": str(tmp_path / "none.pt")}), tmp_path / "x")
+        nxt.init_from(tmp_path / "none.pt")
     with pytest.raises(ConfigError, match="no weights for M_R"):  # the full recipe also needs M_R
-        _trainer(tiny_config("delight", train={"init": str(ckpt)}), tmp_path / "y")
+        _trainer(tiny_config("delight"), tmp_path / "y").init_from(ckpt)
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(ConfigError, match="not a training checkpoint"):
-        _trainer(tiny_config("delight", loss=sup, train={"init": str(tmp_path / "junk.pt")}), tmp_path / "z")
+        nxt.init_from(tmp_path / "junk.pt")
+    # where the weights came from is not the recipe: a resumed stage need not find its first stage's file again
+    assert tiny_config(train={"init": str(ckpt)}).digest() == tiny_config().digest()
+
+
+def test_train_command_starts_a_new_run_from_init_but_resumes_from_its_own(tmp_path, monkeypatch):
+    from usdmat.train import loop
+
+    calls = []
+    monkeypatch.setattr(loop.Trainer, "init_from", lambda self, path: calls.append(("init", str(path))))
+    monkeypatch.setattr(loop.Trainer, "load_checkpoint", lambda self, path=None: calls.append(("resume", path)))
+    monkeypatch.setattr(loop.Trainer, "run", lambda self, **kw: {})
+    monkeypatch.setattr(loop, "make_trainer", lambda cfg, out, log: loop.DelightTrainer(
+        cfg, out, bank=fake_bank(), val_bank=fake_bank(4, seed=1), log=log))
+    cfg = tiny_config("delight", train={"init": "stage1.pt"})
+    loop.train(cfg, tmp_path / "run", log=lambda *_: None)
+    loop.train(cfg, tmp_path / "run", resume=True, log=lambda *_: None)
+    assert calls == [("init", "stage1.pt"), ("resume", None)]
 
 
 def test_identity_init_changes_nothing_at_step_zero(tmp_path):
@@ -666,3 +684,11 @@ def test_delight_validation_psnr_is_capped_for_identical_images():
     img = np.full((4, 4, 3), 0.5, np.float32)
     assert _capped_psnr(img, img) == PSNR_CAP_DB == 100.0
     assert _capped_psnr(img, img + 0.1) == pytest.approx(20.0, abs=1e-4)
+
+
+def test_committed_checkpoints_still_resume_with_their_configs():
+    """A checkpoint kept in the repository for resuming must match its recipe's digest under today's schema."""
+    for ckpt in sorted((ROOT / "checkpoints").glob("*/checkpoint.pt")):
+        state = torch.load(ckpt, map_location="cpu", weights_only=False)
+        cfg = load_config(ROOT / "configs" / f"{ckpt.parent.name}.toml")
+        assert state["config_digest"] == cfg.digest(), ckpt

@@ -15,6 +15,7 @@ EXAMPLE = """\
 usdmat train delight --config configs/delight_full.toml --out runs/delight
 usdmat train svbsdf --config configs/svbsdf_full.toml --out runs/svbsdf --max-minutes 50
 usdmat train delight --config configs/delight_full.toml --out runs/delight --resume
+usdmat train delight --config configs/delight_identity.toml --out runs/stage2 --init runs/stage1/checkpoint.pt
 """
 
 _TASKS = ("delight", "svbsdf")  # usdmat.train.config.TASKS, repeated so --help imports nothing heavy
@@ -33,6 +34,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--steps", type=int, default=None, metavar="N",
                         help="override [train] steps (e.g. to extend a resumed run)")
     parser.add_argument("--threads", type=int, default=None, metavar="N", help="override [train] threads")
+    parser.add_argument("--init", default=None, metavar="CHECKPOINT",
+                        help="override [train] init: start a new run from the model weights of this checkpoint")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -58,7 +61,8 @@ def run(args) -> int:
     if cfg.task != args.task:
         raise ConfigError(f"{args.config} is a {cfg.task!r} recipe; run `usdmat train {cfg.task} ...` "
                           f"or pick a {args.task} config")
-    overrides = {k: v for k, v in (("steps", args.steps), ("threads", args.threads)) if v is not None}
+    overrides = {k: v for k, v in (("steps", args.steps), ("threads", args.threads), ("init", args.init))
+                 if v is not None}
     if args.max_minutes is not None and args.max_minutes < 0:
         raise ConfigError("--max-minutes must be >= 0")
     if overrides:

@@ -31,7 +31,12 @@ __all__ = [
 ]
 
 TASKS = ("delight", "svbsdf")
-_RUN_CONTROL = ("steps", "max_minutes", "threads", "checkpoint_every", "log_every", "val_every")
+#: [train] keys left out of the recipe's digest: they may change between the invocations of one run (`init` is
+#: where the first stage's weights were read from, which a resumed run no longer reads)
+_RUN_CONTROL = ("steps", "max_minutes", "threads", "checkpoint_every", "log_every", "val_every", "init")
+#: keys added after checkpoints were written: left out of the digest while at their default, so that those
+#: checkpoints still resume
+_ADDED_LATER = {"loss": {"identity": 0.0}}
 
 
 @dataclass(frozen=True)
@@ -171,6 +176,10 @@ class TrainConfig:
         d = self.to_dict()
         for key in _RUN_CONTROL:
             d["train"].pop(key, None)
+        for table, keys in _ADDED_LATER.items():
+            for key, default in keys.items():
+                if d[table].get(key, default) == default:
+                    d[table].pop(key, None)
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
     def override(self, **sections: dict) -> TrainConfig:

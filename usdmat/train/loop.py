@@ -28,4 +28,6 @@ def train(cfg: TrainConfig, out_dir, *, resume: bool = False, max_minutes: float
         log(f"resumed at step {trainer.step} ({trainer.elapsed / 60:.1f} min trained so far)")
     elif (Path(out_dir) / CHECKPOINT).exists():
         raise ConfigError(f"{Path(out_dir) / CHECKPOINT} exists: pass --resume to continue it, or choose a new --out")
+    elif cfg.train.init:  # a new run of a recipe's later stage (a resumed one has its own weights)
+        trainer.init_from(cfg.train.init)
     return trainer.run(max_minutes=max_minutes, progress=progress)

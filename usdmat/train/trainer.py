@@ -96,8 +96,6 @@ class Trainer:
         self.optims: dict[str, torch.optim.Optimizer] = {}
         self.scheds: dict[str, torch.optim.lr_scheduler.LRScheduler] = {}
         self.build()
-        if cfg.train.init:
-            self.init_from(cfg.train.init)
         self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp)
         self.step = 0
         self.elapsed = 0.0  # training seconds over all sessions of this run
