@@ -157,11 +157,17 @@ def test_choose_weight_keeps_the_default_unless_every_set_gains(rng):
     scores[:, 1:] = 3.0
     scores[:3, 1:] = -5.0  # 3 of 12 scans worse by 5
     assert choose_weight({"s": scores}, harm=0.5)[0] == 0.0
-    assert choose_weight({"s": scores})[0] > 0.0
+    assert choose_weight({"s": scores}, standard_errors=0.0)[0] > 0.0  # the harm rule alone refuses it
     # a tolerance lets a set lose a little for a gain elsewhere, and no more
     small_loss = {"gains": np.tile(np.asarray(WEIGHTS), (4, 1)), "loses": -0.2 * np.tile(np.asarray(WEIGHTS), (4, 1))}
     assert choose_weight(small_loss)[0] == 0.0
     assert choose_weight(small_loss, tolerance=0.1)[0] == 0.5  # 0.2 * 0.5 = 0.1 lost at most
+    # a loss inside the tolerance on average but spread widely over the scans is refused: the next set may lose more
+    spread = np.tile(np.asarray(WEIGHTS), (24, 1))
+    spread = {"gains": spread, "loses": -0.2 * spread * (1 + rng.normal(scale=3.0, size=(24, 1)))}
+    exact = {"gains": spread["gains"], "loses": -0.2 * spread["gains"]}
+    assert choose_weight(spread, tolerance=0.1)[0] < choose_weight(exact, tolerance=0.1)[0] == 0.5
+    assert choose_weight(spread, tolerance=0.1, standard_errors=0.0)[0] >= choose_weight(spread, tolerance=0.1)[0]
 
 
 def test_fitted_calibration_never_loses_on_a_held_out_set(noise_models, tmp_path):

@@ -4,7 +4,8 @@ For every map the pipeline estimates, the estimate is shrunk toward its constant
 grid of 0, 0.1, ..., 1, and each held-out scan is scored at every ``w`` against its ground truth (albedo: PSNR
 against the diffuse scan I_d; normal: mean angle; roughness, specular, transmittance: L1; opacity: Jaccard).
 The weight kept has the largest mean (over datasets) of the per-dataset mean gains over the default, among the
-weights that lose on no dataset; when none gains, ``w = 0`` and the default ships. The albedo is allowed to lose
+weights that lose on no dataset, where a dataset's mean gain is first lowered by one standard error (24 scans are
+a sample: a weight that only just passes on them fails on the next 24 as often as not); when none gains, ``w = 0`` and the default ships. The albedo is allowed to lose
 up to 0.3 dB on a dataset (the tolerance asked of delighting on scans that need none: any change to an
 already-unshaded scan costs something), and a weight is refused when it makes more than one scan in twelve of
 any dataset worse than the scan itself by more than 0.5 dB.
@@ -31,10 +32,13 @@ _HARM_FRACTION = 1.0 / 12.0
 # PSNR of a scan that needs no delighting is infinite (I_l == I_d for diffuse-lit samples); above 50 dB a change
 # is below the quantisation of an 8-bit texture, so scores are capped there rather than at infinity
 _PSNR_CAP = 50.0
+# margin on each set's mean gain, in standard errors: a weight that lost 0.26 dB on 24 clean calibration scans (inside
+# the 0.3 dB tolerance) lost 0.47 dB on 24 held-out ones
+_STANDARD_ERRORS = 1.0
 
 
 def choose_weight(scores: dict, *, tolerance: float = 0.0, harm: float | None = None,
-                  harm_fraction: float = _HARM_FRACTION) -> tuple:
+                  harm_fraction: float = _HARM_FRACTION, standard_errors: float = _STANDARD_ERRORS) -> tuple:
     """The shrink weight with the best mean gain over the default (``w = 0``) that loses on no dataset.
 
     Parameters
@@ -45,6 +49,10 @@ def choose_weight(scores: dict, *, tolerance: float = 0.0, harm: float | None = 
     harm : float or None
         Refuse a weight that makes more than `harm_fraction` of a dataset's samples worse than the default by
         more than `harm` (in score units).
+    standard_errors : float
+        A dataset's mean gain is taken this many standard errors (per-sample spread / sqrt(n)) below its mean
+        before it is compared with ``-tolerance``: a calibration set is a sample, and a weight that only just
+        passes on it loses on the next set as often as not.
 
     Returns
     -------
@@ -57,10 +65,13 @@ def choose_weight(scores: dict, *, tolerance: float = 0.0, harm: float | None = 
         for s in scores.values():
             delta = s[:, j] - s[:, 0]
             gains.append(float(delta.mean()))
+            spread = float(delta.std(ddof=1)) / math.sqrt(len(delta)) if len(delta) > 1 else 0.0
+            if gains[-1] - standard_errors * spread < -tolerance - 1e-9:  # (1e-9: rounding of an exact tie)
+                allowed = False
             if harm is not None and float(np.mean(delta < -harm)) > harm_fraction:
                 allowed = False
         mean = float(np.mean(gains))
-        if allowed and min(gains) >= -tolerance and mean > best_gain + 1e-9:
+        if allowed and mean > best_gain + 1e-9:
             best_w, best_gain = j, mean
     figures = {name: {"default": float(s[:, 0].mean()), "gated": float(s[:, best_w].mean()),
                       "full": float(s[:, -1].mean()), "gain": float((s[:, best_w] - s[:, 0]).mean())}
@@ -203,6 +214,6 @@ def fit_calibration(datasets, models_dir=None, *, limit: int | None = None, coar
         gates=gates, models={"delight": dm.info.sha256, "svbsdf": sm.info.sha256},
         datasets=tuple(str(Path(f)) for f in datasets),
         criterion=("per map, the weight on 0, 0.1, ..., 1 with the best mean gain over the default that loses on no "
-                   "held-out set (albedo: may lose up to 0.3 dB on a set, and at most 1 in 12 scans of any set may be "
-                   "worse by > 0.5 dB)"))
+                   f"held-out set, a set's mean gain taken {_STANDARD_ERRORS:g} standard error below its mean (albedo: "
+                   "may lose up to 0.3 dB on a set, and at most 1 in 12 scans of any set may be worse by > 0.5 dB)"))
 
