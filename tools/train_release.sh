@@ -4,17 +4,19 @@
 # continues from its checkpoint (a finished one only re-exports); sets already rendered are kept. The trainer uses
 # CUDA (with mixed precision) when PyTorch sees a GPU, else the CPU; nothing here depends on which.
 #
-#   tools/train_release.sh RUNS [MINUTES_PER_NETWORK] [DELIGHT_CONFIG] [SVBSDF_CONFIG]
+#   tools/train_release.sh RUNS [MINUTES_PER_STAGE] [SVBSDF_CONFIG]
+#
+# The delighting recipe has two stages: configs/delight_supervised.toml, then configs/delight_identity.toml started
+# from the first stage's weights (its `--init`).
 #
 # Environment: USDMAT (the command, default `usdmat`), COUNT (scans per calibration/evaluation set, default 24),
 # SIZE (their pixels per side, default usdmat synth's). RUNS/models/ ends up holding delight.onnx, svbsdf.onnx and
 # calibration.json, ready to copy into usdmat/models/ once the figures in RUNS/eval/*.json earn it.
 set -euo pipefail
 
-RUNS=${1:?usage: tools/train_release.sh RUNS [MINUTES_PER_NETWORK] [DELIGHT_CONFIG] [SVBSDF_CONFIG]}
+RUNS=${1:?usage: tools/train_release.sh RUNS [MINUTES_PER_STAGE] [SVBSDF_CONFIG]}
 MINUTES=${2:-60}
-DELIGHT_CONFIG=${3:-configs/delight_full.toml}
-SVBSDF_CONFIG=${4:-configs/svbsdf_gloss.toml}
+SVBSDF_CONFIG=${3:-configs/svbsdf_gloss.toml}
 USDMAT=${USDMAT:-usdmat}
 COUNT=${COUNT:-24}
 SIZE_ARGS=()
@@ -22,10 +24,10 @@ if [ -n "${SIZE:-}" ]; then SIZE_ARGS=(--size "$SIZE"); fi
 
 mkdir -p "$RUNS/models" "$RUNS/eval" "$RUNS/sets"
 
-train() {  # task config
-    local out="$RUNS/$1" resume=()
-    if [ -f "$out/checkpoint.pt" ]; then resume=(--resume); fi
-    "$USDMAT" train "$1" --config "$2" --out "$out" --max-minutes "$MINUTES" --quiet "${resume[@]}"
+train() {  # task run-name config [more arguments for a new run]
+    local out="$RUNS/$2" more=("${@:4}")
+    if [ -f "$out/checkpoint.pt" ]; then more=(--resume); fi
+    "$USDMAT" train "$1" --config "$3" --out "$out" --max-minutes "$MINUTES" --quiet "${more[@]}"
     cp "$out/$1.onnx" "$RUNS/models/$1.onnx"
 }
 
@@ -36,8 +38,9 @@ synth() {  # name seed args...
     fi
 }
 
-train delight "$DELIGHT_CONFIG"
-train svbsdf "$SVBSDF_CONFIG"
+train delight delight_supervised configs/delight_supervised.toml
+train delight delight_identity configs/delight_identity.toml --init "$RUNS/delight_supervised/checkpoint.pt"
+train svbsdf svbsdf "$SVBSDF_CONFIG"
 
 # calibration sets (seeds 8101-8104) and evaluation sets (7001-7004), as in usdmat/models/MODEL_CARD.md
 synth cal_mixed 8101 --pool val
@@ -48,10 +51,12 @@ synth synth_val 7001 --pool val
 synth procedural_val 7002 --pool none
 synth real_val 7003 --pool val --families real
 synth clean 7004 --pool val --clean
+# the second world (Mitsuba 3, the `preview` extra): the synth_val materials, seed for seed
+synth mitsuba_val24 7001 --pool val --size 256 --world mitsuba
 
 "$USDMAT" calibrate "$RUNS"/sets/cal_{mixed,procedural,real,clean} --models "$RUNS/models" \
     -o "$RUNS/models/calibration.json"
-for set in synth_val procedural_val real_val clean; do
+for set in synth_val procedural_val real_val clean mitsuba_val24; do
     "$USDMAT" eval "$RUNS/sets/$set" --models "$RUNS/models" --json > "$RUNS/eval/$set.json"
 done
 echo "train_release: models in $RUNS/models, evaluation in $RUNS/eval"
