@@ -5,7 +5,8 @@ grid of 0, 0.1, ..., 1, and each held-out scan is scored at every ``w`` against 
 against the diffuse scan I_d; normal: mean angle; roughness, specular, transmittance: L1; opacity: Jaccard).
 The weight kept has the largest mean (over datasets) of the per-dataset mean gains over the default, among the
 weights that lose on no dataset, where a dataset's mean gain is first lowered by one standard error (24 scans are
-a sample: a weight that only just passes on them fails on the next 24 as often as not); when none gains, ``w = 0`` and the default ships. The albedo is allowed to lose
+a sample: a weight that only just passes on them fails on the next 24 as often as not); when none gains, ``w = 0``
+and the default ships. The albedo is allowed to lose
 up to 0.3 dB on a dataset (the tolerance asked of delighting on scans that need none: any change to an
 already-unshaded scan costs something), and a weight is refused when it makes more than one scan in twelve of
 any dataset worse than the scan itself by more than 0.5 dB.

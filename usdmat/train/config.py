@@ -116,8 +116,8 @@ class DelightLoss:
 
     `clean` is the do-no-harm term: it weighs mean |M_D(I_l) − I_l| in image space on the bank's clean samples (little or no shading),
     where the right answer is to change nothing. `identity` is CycleGAN's identity term on every sample: mean
-    |M_D(I_d) − I_d|, since a scan that is already diffuse needs no delighting; it teaches M_D the difference
-    between the lamp's shading (remove) and shading baked into the albedo (keep). `reverse` weighs M_R's own
+    |M_D(I_d) − I_d|, since a scan that is already diffuse needs no delighting: meant to tell the lamp's shading
+    (remove) from shading baked into the albedo (keep), which it does only in part. `reverse` weighs M_R's own
     image loss (the paper: 1).
     """
 

@@ -199,8 +199,8 @@ class Trainer:
         """Start from the model weights of another run's checkpoint (`[train] init`): the next stage of a recipe.
 
         Only the models are taken, and every model this run builds must be in the checkpoint with the same shapes;
-        optimisers, schedules, step and data order start fresh. A `--resume` of this run later restores its own
-        checkpoint over these weights.
+        optimisers, schedules, step and data order start fresh. Only a new run calls it (`usdmat.train.loop.train`):
+        a resumed one restores its own checkpoint instead.
         """
         path = Path(path)
         if not path.is_file():
