@@ -264,12 +264,12 @@ def convert(path_or_scan, out_dir, *, name=None, options=None, models_dir=None, 
         delight_model = load("delight")
     # do no harm: each estimated map ships only as far as held-out data shows it beats its default
     calibration = load_calibration(infos if directional else {"svbsdf": infos["svbsdf"]})
-    albedo_weight = calibration.gate("albedo").weight
-    if directional and albedo_weight > 0:
+    albedo_gate = calibration.gate("albedo")
+    if directional and albedo_gate.max_weight > 0:
         with timer.stage("delight"):
             delit = delight(scan, model=delight_model, tile=opts.tile, coarse=opts.coarse, progress=progress)
         timer.add(delit.timings)
-        delit = gate_albedo(scan, delit, albedo_weight)
+        delit = gate_albedo(scan, delit, albedo_gate)
     elif directional:
         delit = DelitScan.from_scan(scan, reason="delighting skipped: " + calibration.gate("albedo").reason)
     else:
@@ -302,7 +302,7 @@ def convert(path_or_scan, out_dir, *, name=None, options=None, models_dir=None, 
             svbsdf = default_svbsdf(delit, calibration, {**svbsdf_meta, "skipped": "no M_BSDF map beats its "
                                                          "default on the calibration's held-out sets"})
     timer.add(svbsdf.metadata.get("timings", {}))
-    map_sources = map_provenance(calibration, delighted=directional)
+    map_sources = map_provenance(calibration, delighted=directional, albedo=delit.details)
     svbsdf, map_sources["opacity"] = apply_evidence(svbsdf, holes, calibration.gate("opacity"),
                                                     map_sources["opacity"])
     del holes

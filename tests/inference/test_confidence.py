@@ -20,12 +20,15 @@ from usdmat.inference.confidence import (
     Calibration,
     MapGate,
     blend_albedo,
+    claimed_shading,
+    gate_albedo,
     gate_svbsdf,
     load_calibration,
 )
+from usdmat.inference.delight import DelitScan
 from usdmat.material import Svbsdf
 from usdmat.pipeline import convert
-from usdmat.train.calibrate import WEIGHTS, choose_weight
+from usdmat.train.calibrate import WEIGHTS, choose_strong_weight, choose_weight
 
 
 @pytest.fixture(scope="module")
@@ -191,6 +194,104 @@ def test_fitted_calibration_never_loses_on_a_held_out_set(noise_models, tmp_path
     (noise_models / CALIBRATION_FILE).write_text(calibration.dumps())
     try:
         loaded = load_calibration(infos)
-        assert {m: loaded.gate(m).weight for m in MAP_NAMES} == {m: calibration.gate(m).weight for m in MAP_NAMES}
+        assert {m: loaded.gate(m) for m in MAP_NAMES} == {m: calibration.gate(m) for m in MAP_NAMES}
     finally:
         (noise_models / CALIBRATION_FILE).unlink()
+
+
+def _shaded(scan, amplitude, seed=5):
+    """`scan` times exp(amplitude * p), p a fixed pattern of +-1 per pixel: a local change of ln luminance."""
+    pattern = np.where(np.random.default_rng(seed).uniform(size=scan.shape[:2] + (1,)) < 0.5, -1.0, 1.0)
+    return (scan * np.exp(amplitude * pattern)).astype(np.float32)
+
+
+def test_claimed_shading_is_the_local_change_of_log_luminance(rng):
+    scan = rng.uniform(0.05, 0.8, (64, 80, 3)).astype(np.float32)
+    assert claimed_shading(scan, scan) == 0.0
+    # a change of exposure is not shading: the claim is high-passed
+    assert claimed_shading(scan, scan * np.float32(1.7)) < 1e-5
+    # a local change counts by its size (+-1 per pixel passes the 8 px high-pass almost whole)
+    claim = claimed_shading(scan, _shaded(scan, 0.2))
+    assert 0.19 < claim < 0.2
+    assert claimed_shading(scan, _shaded(scan, 0.4)) == pytest.approx(2 * claim, rel=1e-4)
+    assert claimed_shading(scan, _shaded(scan, -0.2)) == pytest.approx(claim, rel=1e-4)
+    # black pixels are floored at 1e-3 (linear): a pixel from 0 to 1e-3 changes nothing
+    black = np.zeros((8, 8, 3), np.float32)
+    assert claimed_shading(black, black + np.float32(1e-3)) == 0.0
+    # a large scan is measured on 256 px tiles, the size the gates are fitted on: a scan made of copies of one
+    # tile claims what the tile claims, whatever its size
+    tile = rng.uniform(0.05, 0.8, (256, 256, 3)).astype(np.float32)
+    tile_claim = claimed_shading(tile, _shaded(tile, 0.3))
+    for reps in ((1, 3), (5, 4)):
+        big = np.tile(tile, reps + (1,))
+        assert claimed_shading(big, np.tile(_shaded(tile, 0.3), reps + (1,))) == pytest.approx(tile_claim, rel=1e-3)
+    with pytest.raises(ValueError, match="shape"):
+        claimed_shading(scan, scan[:10])
+
+
+def test_a_per_scan_albedo_gate_trusts_strongly_shaded_scans_more():
+    gate = MapGate(0.1, strong_weight=1.0, strong_threshold=0.2)
+    assert gate.per_scan and gate.max_weight == 1.0
+    assert (gate.weight_for(0.19), gate.weight_for(0.2), gate.weight_for(None)) == (0.1, 1.0, 0.1)
+    assert MapGate(0.0, strong_weight=0.6, strong_threshold=0.3).source == "estimated"  # some scans get it
+    assert not MapGate(0.3).per_scan and MapGate(0.3).weight_for(5.0) == 0.3
+    for bad in ({"strong_weight": 1.0}, {"strong_threshold": 0.2}, {"strong_weight": 1.5, "strong_threshold": 0.2},
+                {"strong_weight": 1.0, "strong_threshold": -0.1}):
+        with pytest.raises(ValueError):
+            MapGate(0.1, **bad)
+    # the JSON keeps the pair; a calibration written before it existed reads as one weight for every scan
+    gates = {m: MapGate(0.0) for m in MAP_NAMES} | {"albedo": gate}
+    doc = Calibration(gates=gates).to_json()
+    assert Calibration.from_json(doc).gate("albedo") == gate
+    del doc["maps"]["albedo"]["strong_weight"], doc["maps"]["albedo"]["strong_threshold"]
+    assert not Calibration.from_json(doc).gate("albedo").per_scan
+    doc["maps"]["albedo"]["strong_weight"] = 0.5  # half a pair is a broken file
+    with pytest.raises(ModelError, match="invalid calibration"):
+        Calibration.from_json(doc)
+
+    scan = Scan(image=_scan(), ppi=600, illumination="directional")
+    for amplitude, weight in ((0.3, 1.0), (0.05, 0.1)):  # claims of about 0.3 and 0.05 against 0.2
+        delit = DelitScan(albedo=_shaded(scan.image, amplitude), ppi=600, details={"delighted": True})
+        gated = gate_albedo(scan, delit, gate)
+        assert gated.details["calibrated_weight"] == weight
+        assert gated.details["claimed_shading"] == pytest.approx(amplitude, rel=0.05)
+        assert_close(gated.albedo, scan.image + np.float32(weight) * (delit.albedo - scan.image))
+    assert "claimed_shading" not in gate_albedo(scan, delit, MapGate(0.4)).details
+
+
+def test_choose_strong_weight_opens_only_where_the_claim_predicts_a_gain(rng):
+    grid = np.asarray(WEIGHTS)[None, :]
+    n = 24
+    # "shaded": half its scans are strongly shaded and gain 2 dB per unit weight, the rest lose 1; "clean" scans
+    # claim little shading and lose 3 dB per unit weight: no single weight beats the scan itself on both
+    strong = np.arange(n) < n // 2
+    shading = {"shaded": np.where(strong, 0.4, 0.05) + rng.uniform(0, 0.02, n), "clean": rng.uniform(0, 0.1, n)}
+    scores = {"shaded": np.where(strong[:, None], 2.0, -1.0) * grid, "clean": -3.0 * np.ones((n, 1)) * grid}
+    assert choose_weight(scores)[0] == 0.0
+    weight, threshold, figures = choose_strong_weight(scores, shading, 0.0)
+    assert weight == 1.0 and 0.1 < threshold <= 0.4  # the highest threshold that takes every strong scan
+    assert figures["shaded"]["gain"] == pytest.approx(1.0) and figures["clean"]["gain"] == 0.0
+    # a claim unrelated to the gain opens nothing
+    shading = {"shaded": rng.permutation(shading["shaded"]), "clean": rng.uniform(0, 0.5, n)}
+    shading["shaded"][strong] = rng.uniform(0, 0.1, n // 2)
+    scores["clean"] = np.where(shading["clean"][:, None] > 0.25, -3.0, 0.0) * grid
+    assert choose_strong_weight(scores, shading, 0.0)[:2] == (None, None)
+
+
+def test_the_report_gives_the_albedo_weight_this_scan_got(noise_models, tmp_path):
+    folder = tmp_path / "models"
+    folder.mkdir()
+    for p in noise_models.glob("*.onnx"):
+        (folder / p.name).write_bytes(p.read_bytes())
+    doc = json.loads(trust_models(folder).read_text())
+    image = _scan()
+    for threshold, expected in ((0.0, 1.0), (50.0, 0.0)):
+        doc["maps"]["albedo"] |= {"weight": 0.0, "strong_weight": 1.0, "strong_threshold": threshold}
+        (folder / CALIBRATION_FILE).write_text(json.dumps(doc))
+        report = convert(Scan(image=image, ppi=600, source="p.tif"), tmp_path / f"out{threshold:g}",
+                         models_dir=folder, threads=1, formats=("textures",))
+        albedo = report.extra["maps"]["albedo"]
+        assert "delight" in report.extra["stages"]  # some scans would get the estimate, so it must run
+        assert albedo["confidence"] == expected and albedo["source"] == ("estimated" if expected else "default")
+        assert albedo["reason"].startswith("claimed shading ")
+        assert report.extra["delight"]["calibrated_weight"] == expected

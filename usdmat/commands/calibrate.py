@@ -60,6 +60,7 @@ def run(args) -> int:
     else:
         for m in MAP_NAMES:
             g = calibration.gate(m)
-            print(f"{m:14s} {g.source:9s} weight {g.weight:.1f}  {g.reason}")
+            strong = f" ({g.strong_weight:.1f} at claimed shading >= {g.strong_threshold:g})" if g.per_scan else ""
+            print(f"{m:14s} {g.source:9s} weight {g.weight:.1f}{strong}  {g.reason}")
         print(f"written: {target}")
     return 0

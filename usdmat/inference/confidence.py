@@ -13,13 +13,19 @@ weight ``w`` in [0, 1] that did best against that default on held-out scans:
 
 ``w`` is the best weight that loses against the default on no held-out dataset, so a map that helps on average
 but hurts one kind of material (say, T on opaque sheets) is shrunk or not shipped; ``w = 0`` means the default
-ships and the map is reported as "default". A calibration belongs to the exact model files it was fitted for
+ships and the map is reported as "default".
+
+The albedo's gate may also be per scan: M_D's own *claimed shading* (:func:`claimed_shading`, how far it changed
+the scan locally) is large where a scan really is lit from one side (relief, cast shadows) and smaller where it mistakes a
+print or a diffuse-lit sheet for a shaded one, so a scan whose claim reaches the gate's ``strong_threshold`` gets
+its ``strong_weight`` instead of ``weight`` (both fitted on held-out scans by the same rule). A calibration belongs to the exact model files it was fitted for
 (their sha256): with none, or one for other files, every estimated map falls back to its default.
 """
 
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -36,6 +42,7 @@ __all__ = [
     "Calibration",
     "MapGate",
     "blend_albedo",
+    "claimed_shading",
     "default_svbsdf",
     "gate_albedo",
     "gate_svbsdf",
@@ -51,6 +58,12 @@ SOURCES = ("measured", "estimated", "default")
 #: roughness / specular constant when no calibration supplies one (the naive UMat-like baseline)
 UNCALIBRATED_CONSTANT = 0.5
 _BAND = 512
+# claimed_shading: luminance floor (linear) so that black pixels do not dominate the logs; the high-pass blur (px);
+# the tile (px) and the most tiles per side it looks at
+_SHADING_FLOOR = 1e-3
+_SHADING_SIGMA = 8.0
+_SHADING_TILE = 256
+_SHADING_TILES = 4
 
 
 @dataclass(frozen=True)
@@ -67,25 +80,62 @@ class MapGate:
         What the calibration measured: per dataset, the default's error, the gated estimate's, and the gain.
     reason : str
         One line for the report.
+    strong_weight, strong_threshold : float or None
+        Albedo only: the weight for a scan whose :func:`claimed_shading` is at least `strong_threshold`
+        (both None: one weight for every scan).
     """
 
     weight: float
     constant: float | None = None
     held_out: dict = field(default_factory=dict)
     reason: str = ""
+    strong_weight: float | None = None
+    strong_threshold: float | None = None
 
     def __post_init__(self):
-        if not (0.0 <= float(self.weight) <= 1.0):
-            raise ValueError(f"gate weight must be in [0, 1], got {self.weight!r}")
+        for value in (self.weight, self.strong_weight):
+            if value is not None and not (0.0 <= float(value) <= 1.0):
+                raise ValueError(f"gate weight must be in [0, 1], got {value!r}")
+        if (self.strong_weight is None) != (self.strong_threshold is None):
+            raise ValueError("strong_weight and strong_threshold go together")
+        if self.strong_threshold is not None and not (float(self.strong_threshold) >= 0.0):
+            raise ValueError(f"strong_threshold must be >= 0, got {self.strong_threshold!r}")
+
+    @property
+    def per_scan(self) -> bool:
+        """True when the weight depends on the scan's claimed shading."""
+        return self.strong_threshold is not None
+
+    @property
+    def max_weight(self) -> float:
+        """The largest weight any scan can get: 0 means the estimate never ships, so it need not be made."""
+        return max(float(self.weight), float(self.strong_weight or 0.0))
+
+    def weight_for(self, shading: float | None) -> float:
+        """The weight for a scan whose :func:`claimed_shading` is `shading` (None: not measured)."""
+        if self.per_scan and shading is not None and shading >= self.strong_threshold:
+            return float(self.strong_weight)
+        return float(self.weight)
 
     @property
     def source(self) -> str:
         """"estimated" when any of the estimate ships, else "default"."""
-        return "estimated" if self.weight > 0 else "default"
+        return "estimated" if self.max_weight > 0 else "default"
 
     def to_json(self) -> dict:
-        return {"weight": float(self.weight), "constant": self.constant, "held_out": self.held_out,
-                "reason": self.reason}
+        doc = {"weight": float(self.weight), "constant": self.constant, "held_out": self.held_out,
+               "reason": self.reason}
+        if self.per_scan:
+            doc |= {"strong_weight": float(self.strong_weight), "strong_threshold": float(self.strong_threshold)}
+        return doc
+
+    @classmethod
+    def from_json(cls, doc: dict) -> MapGate:
+        def number(key):
+            return None if doc.get(key) is None else float(doc[key])
+
+        return cls(float(doc["weight"]), number("constant"), dict(doc.get("held_out") or {}),
+                   str(doc.get("reason", "")), number("strong_weight"), number("strong_threshold"))
 
 
 @dataclass(frozen=True)
@@ -153,12 +203,10 @@ class Calibration:
         if not isinstance(doc, dict) or doc.get("schema") != CALIBRATION_SCHEMA:
             raise ModelError(f"{path or 'calibration'}: not a {CALIBRATION_SCHEMA} document")
         try:
-            gates = {m: MapGate(float(g["weight"]), None if g.get("constant") is None else float(g["constant"]),
-                                dict(g.get("held_out") or {}), str(g.get("reason", "")))
-                     for m, g in doc["maps"].items() if m in MAP_NAMES}
+            gates = {m: MapGate.from_json(g) for m, g in doc["maps"].items() if m in MAP_NAMES}
             return cls(gates=gates, models={str(k): str(v) for k, v in doc.get("models", {}).items()},
                        datasets=tuple(doc.get("datasets", ())), criterion=str(doc.get("criterion", "")), path=path)
-        except (KeyError, TypeError, ValueError) as exc:
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise ModelError(f"{path or 'calibration'}: invalid calibration ({exc})") from None
 
 
@@ -211,22 +259,65 @@ def blend_albedo(scan: np.ndarray, delit: np.ndarray, weight: float) -> np.ndarr
     return out
 
 
-def gate_albedo(scan, delit, weight: float):
-    """The delit scan with its albedo shrunk toward the scan itself (:func:`blend_albedo`); `delit` as it is at
-    weight 1.
+def claimed_shading(scan: np.ndarray, delit: np.ndarray) -> float:
+    """How much shading M_D says it removed: the mean of |ρ - G(ρ)| for ρ = ln lum(delit) - ln lum(scan), lum being
+    the mean of R, G and B (linear, floored at 1e-3) and G a Gaussian blur of 8 px.
+
+    0.1 is a 10% local change on average. High-passed, so that a change of exposure or the lamp's slow fall-off
+    over a large scan (which only the coarse pass of a large scan removes) does not count: relief shading and cast
+    shadows are what tell a scan lit from one side. Measured on 256 px tiles (at most 4 x 4, evenly spread), the
+    size of the scans the gates are fitted on, and averaged. Both images are the same shape, (H, W, 3), linear.
+    """
+    from scipy.ndimage import gaussian_filter
+
+    if scan.shape != delit.shape:
+        raise ValueError(f"scan {scan.shape} and delit {delit.shape} differ in shape")
+
+    def starts(size):
+        if size <= _SHADING_TILE:
+            return [0]
+        count = min(_SHADING_TILES, math.ceil(size / _SHADING_TILE))
+        return sorted({round(i * (size - _SHADING_TILE) / (count - 1)) for i in range(count)})
+
+    def log_luminance(image):
+        return np.log(np.maximum(image.mean(axis=-1, dtype=np.float32), np.float32(_SHADING_FLOOR)))
+
+    claims = []
+    for y in starts(scan.shape[0]):
+        for x in starts(scan.shape[1]):
+            window = np.s_[y:y + _SHADING_TILE, x:x + _SHADING_TILE]
+            ratio = log_luminance(delit[window]) - log_luminance(scan[window])
+            ratio -= gaussian_filter(ratio, _SHADING_SIGMA, mode="reflect")
+            claims.append(float(np.mean(np.abs(ratio), dtype=np.float64)))
+    return float(np.mean(claims))
+
+
+def gate_albedo(scan, delit, gate: MapGate):
+    """The delit scan with its albedo shrunk toward the scan itself (:func:`blend_albedo`) by the gate's weight
+    for this scan (:meth:`MapGate.weight_for` its :func:`claimed_shading`); `delit` as it is at weight 1.
 
     Parameters
     ----------
     scan : usdmat.Scan, the directional scan that was delit
     delit : usdmat.inference.delight.DelitScan
-    weight : float in [0, 1], the albedo gate's weight
+    gate : MapGate, the albedo's
+
+    Returns
+    -------
+    DelitScan whose ``details`` record ``calibrated_weight`` (and ``claimed_shading`` for a per-scan gate).
     """
     from dataclasses import replace
 
-    if weight >= 1.0:
-        return delit
-    albedo = blend_albedo(np.clip(scan.image, 0.0, 1.0), delit.albedo, weight)
-    return replace(delit, albedo=albedo, details={**delit.details, "calibrated_weight": float(weight)})
+    image = np.clip(scan.image, 0.0, 1.0)
+    details = dict(delit.details)
+    shading = None
+    if gate.per_scan:
+        shading = claimed_shading(image, delit.albedo)
+        details |= {"claimed_shading": shading, "strong_threshold": float(gate.strong_threshold)}
+    weight = gate.weight_for(shading)
+    details["calibrated_weight"] = weight
+    albedo = delit.albedo if weight >= 1.0 else blend_albedo(image, delit.albedo, weight)
+    return replace(delit, albedo=albedo, details=details)
 
 
 def _shrink_normal(normal: np.ndarray, weight: float) -> np.ndarray:
@@ -297,18 +388,26 @@ def gate_svbsdf(svbsdf, calibration: Calibration):
     return svbsdf.replace(**changes) if changes else svbsdf
 
 
-def map_provenance(calibration: Calibration, *, delighted: bool) -> dict:
+def map_provenance(calibration: Calibration, *, delighted: bool, albedo: dict | None = None) -> dict:
     """report.json's ``extra.maps``: per map its source, confidence (the shrink weight) and why.
 
-    `delighted` is False for a diffuse (dual-lamp) scan, whose albedo is the scan itself.
+    `delighted` is False for a diffuse (dual-lamp) scan, whose albedo is the scan itself. `albedo` is the
+    ``details`` of the gated DelitScan (:func:`gate_albedo`): with a per-scan gate, the weight this scan got.
     """
     out = {}
     for name in MAP_NAMES:
         g = calibration.gate(name)
         weight = float(g.weight)
+        reason = g.reason
         if name == "opacity":
             weight = 1.0 if weight >= 0.5 else 0.0
-        entry = {"source": "estimated" if weight > 0 else "default", "confidence": weight, "reason": g.reason}
+        if name == "albedo" and albedo and "calibrated_weight" in albedo:
+            weight = float(albedo["calibrated_weight"])
+            if "claimed_shading" in albedo:
+                shading, threshold = albedo["claimed_shading"], albedo["strong_threshold"]
+                reason = (f"claimed shading {shading:.3f} {'>=' if shading >= threshold else '<'} {threshold:g}: "
+                          f"weight {weight:g}; {g.reason}")
+        entry = {"source": "estimated" if weight > 0 else "default", "confidence": weight, "reason": reason}
         if name == "albedo" and not delighted:
             # a dual-lamp scan lights the sample from both sides: the scan is the albedo, no network involved
             entry = {"source": "measured", "confidence": 1.0,

@@ -11,6 +11,11 @@ up to 0.3 dB on a dataset (the tolerance asked of delighting on scans that need 
 already-unshaded scan costs something), and a weight is refused when it makes more than one scan in twelve of
 any dataset worse than the scan itself by more than 0.5 dB.
 
+The albedo's gate may also be per scan (:func:`choose_strong_weight`): M_D's claimed shading
+(:func:`usdmat.inference.confidence.claimed_shading`) separates the scans it changes a lot, where it is mostly
+right, from prints and diffuse-lit sheets it mistakes for shaded ones, so scans whose claim reaches a threshold may
+get a higher weight, chosen by the same rule with every scan scored at its own weight.
+
 The albedo gate is fitted first, and M_BSDF is then scored on the gated albedo it will see in `usdmat convert`.
 Runs without PyTorch (onnxruntime only), like `usdmat eval`.
 """
@@ -24,9 +29,11 @@ import numpy as np
 
 from usdmat.errors import InputError
 
-__all__ = ["WEIGHTS", "choose_weight", "fit_calibration"]
+__all__ = ["SHADING_THRESHOLDS", "WEIGHTS", "choose_strong_weight", "choose_weight", "fit_calibration"]
 
 WEIGHTS = tuple(round(0.1 * i, 1) for i in range(11))
+#: claimed-shading thresholds tried for the albedo's strong weight (mean |change of ln luminance|), highest first
+SHADING_THRESHOLDS = tuple(round(0.6 - 0.01 * i, 2) for i in range(59))
 _HARM_DB = 0.5
 _ALBEDO_TOLERANCE_DB = 0.3
 _HARM_FRACTION = 1.0 / 12.0
@@ -61,23 +68,74 @@ def choose_weight(scores: dict, *, tolerance: float = 0.0, harm: float | None = 
     """
     best_w, best_gain = 0, 0.0
     for j in range(1, len(WEIGHTS)):
-        gains = []
-        allowed = True
-        for s in scores.values():
-            delta = s[:, j] - s[:, 0]
-            gains.append(float(delta.mean()))
-            spread = float(delta.std(ddof=1)) / math.sqrt(len(delta)) if len(delta) > 1 else 0.0
-            if gains[-1] - standard_errors * spread < -tolerance - 1e-9:  # (1e-9: rounding of an exact tie)
-                allowed = False
-            if harm is not None and float(np.mean(delta < -harm)) > harm_fraction:
-                allowed = False
-        mean = float(np.mean(gains))
+        allowed, mean = _passes({name: s[:, j] - s[:, 0] for name, s in scores.items()}, tolerance=tolerance,
+                                harm=harm, harm_fraction=harm_fraction, standard_errors=standard_errors)
         if allowed and mean > best_gain + 1e-9:
             best_w, best_gain = j, mean
-    figures = {name: {"default": float(s[:, 0].mean()), "gated": float(s[:, best_w].mean()),
-                      "full": float(s[:, -1].mean()), "gain": float((s[:, best_w] - s[:, 0]).mean())}
-               for name, s in scores.items()}
-    return WEIGHTS[best_w], figures
+    return WEIGHTS[best_w], _figures(scores, {name: np.full(len(s), best_w) for name, s in scores.items()})
+
+
+def choose_strong_weight(scores: dict, shading: dict, weight: float, **criterion) -> tuple:
+    """A second, higher weight for the scans whose claimed shading reaches a threshold, if it does better.
+
+    Parameters
+    ----------
+    scores : as for :func:`choose_weight`
+    shading : {dataset: (N,) array}, each scan's :func:`usdmat.inference.confidence.claimed_shading`
+    weight : the weight every other scan gets (:func:`choose_weight`'s)
+    criterion : tolerance, harm, harm_fraction, standard_errors, as for :func:`choose_weight`; a pair (threshold,
+        strong weight) must pass the same test on every dataset, with each scan scored at its own weight
+
+    Returns
+    -------
+    (strong_weight, threshold, figures), or (None, None, figures) when no pair beats `weight` alone. Thresholds
+    are tried from the highest down, so of pairs that tie the most cautious is kept.
+    """
+    base = WEIGHTS.index(weight)
+    allowed, best_gain = _passes({name: s[:, base] - s[:, 0] for name, s in scores.items()}, **criterion)
+    if not allowed:
+        best_gain = -math.inf
+    best = None
+    for threshold in SHADING_THRESHOLDS:
+        strong = {name: shading[name] >= threshold for name in scores}
+        if not any(mask.any() for mask in strong.values()):
+            continue
+        for j in range(base + 1, len(WEIGHTS)):
+            columns = {name: np.where(strong[name], j, base) for name in scores}
+            deltas = {name: s[np.arange(len(s)), columns[name]] - s[:, 0] for name, s in scores.items()}
+            allowed, mean = _passes(deltas, **criterion)
+            if allowed and mean > best_gain + 1e-9:
+                best, best_gain = (j, threshold), mean
+    if best is None:
+        return None, None, _figures(scores, {name: np.full(len(s), base) for name, s in scores.items()})
+    j, threshold = best
+    columns = {name: np.where(shading[name] >= threshold, j, base) for name in scores}
+    return WEIGHTS[j], threshold, _figures(scores, columns)
+
+
+def _passes(deltas: dict, *, tolerance: float = 0.0, harm: float | None = None,
+            harm_fraction: float = _HARM_FRACTION, standard_errors: float = _STANDARD_ERRORS) -> tuple:
+    """(loses on no dataset, mean over datasets of the mean gain) for per-scan gains {dataset: (N,) array}."""
+    allowed = True
+    gains = []
+    for delta in deltas.values():
+        gains.append(float(delta.mean()))
+        spread = float(delta.std(ddof=1)) / math.sqrt(len(delta)) if len(delta) > 1 else 0.0
+        if gains[-1] - standard_errors * spread < -tolerance - 1e-9:  # (1e-9: rounding of an exact tie)
+            allowed = False
+        if harm is not None and float(np.mean(delta < -harm)) > harm_fraction:
+            allowed = False
+    return allowed, float(np.mean(gains))
+
+
+def _figures(scores: dict, columns: dict) -> dict:
+    """Per dataset the mean score at w = 0, at each scan's chosen column, and at w = 1, and the gain."""
+    out = {}
+    for name, s in scores.items():
+        gated = s[np.arange(len(s)), columns[name]]
+        out[name] = {"default": float(s[:, 0].mean()), "gated": float(gated.mean()), "full": float(s[:, -1].mean()),
+                     "gain": float((gated - s[:, 0]).mean())}
+    return out
 
 
 def _psnr_srgb(reference_srgb: np.ndarray, test_linear: np.ndarray) -> float:
@@ -126,6 +184,7 @@ def fit_calibration(datasets, models_dir=None, *, limit: int | None = None, coar
         MapGate,
         _shrink_normal,
         blend_albedo,
+        claimed_shading,
         gate_albedo,
     )
     from usdmat.inference.delight import delight
@@ -156,16 +215,17 @@ def fit_calibration(datasets, models_dir=None, *, limit: int | None = None, coar
 
     # pass 1: delighting, scored at every albedo weight; keep what pass 2 needs
     cache = {}
-    albedo_scores = {}
+    albedo_scores, albedo_shading = {}, {}
     truth_r, truth_s = [], []
     for name, (ds, count) in sets.items():
-        rows = []
+        rows, shading = [], []
         for i in range(count):
             s = ds[i]
             lit = Scan(image=srgb_to_linear(s.directional), ppi=s.ppi, illumination="directional")
             delit = delight(lit, model=dm, coarse=coarse)
             lit_img = np.clip(lit.image, 0.0, 1.0)
             rows.append([_psnr_srgb(s.diffuse, blend_albedo(lit_img, delit.albedo, w)) for w in WEIGHTS])
+            shading.append(claimed_shading(lit_img, delit.albedo))
             cache[(name, i)] = (lit, delit)
             gt = s.material
             truth_r.append(gt.roughness[::4, ::4].ravel())
@@ -174,7 +234,16 @@ def fit_calibration(datasets, models_dir=None, *, limit: int | None = None, coar
             if progress:
                 progress(done, total)
         albedo_scores[name] = np.asarray(rows, np.float64)
-    w_albedo, fig_albedo = choose_weight(albedo_scores, tolerance=_ALBEDO_TOLERANCE_DB, harm=_HARM_DB)
+        albedo_shading[name] = np.asarray(shading, np.float64)
+    albedo_criterion = {"tolerance": _ALBEDO_TOLERANCE_DB, "harm": _HARM_DB}
+    w_albedo, fig_albedo = choose_weight(albedo_scores, **albedo_criterion)
+    strong_w, threshold, fig_albedo = choose_strong_weight(albedo_scores, albedo_shading, w_albedo,
+                                                           **albedo_criterion)
+    reason = _reason(w_albedo, fig_albedo, "dB PSNR")
+    if strong_w is not None:  # (the figures are for the pair; _reason at a weight > 0 only lists them)
+        reason = (f"estimated at weight {w_albedo:g}, and {strong_w:g} where M_D's claimed shading is >= "
+                  f"{threshold:g}; " + _reason(strong_w, fig_albedo, "dB PSNR").split("; ", 1)[1])
+    albedo_gate = MapGate(w_albedo, None, fig_albedo, reason, strong_w, threshold)
     # the L1-optimal constants for the defaults of roughness and specular
     constants = {"roughness": float(np.median(np.concatenate(truth_r))),
                  "specular": float(np.median(np.concatenate(truth_s)))}
@@ -186,7 +255,7 @@ def fit_calibration(datasets, models_dir=None, *, limit: int | None = None, coar
         for i in range(count):
             s = ds[i]
             lit, delit = cache.pop((name, i))
-            delit = gate_albedo(lit, delit, w_albedo)
+            delit = gate_albedo(lit, delit, albedo_gate)
             est = estimate_svbsdf(delit, lit, model=sm)
             gt = s.material
             rows["normal"].append([-maps.angular_error(gt.normal, _shrink_normal(est.normal, w)) for w in WEIGHTS])
@@ -205,7 +274,7 @@ def fit_calibration(datasets, models_dir=None, *, limit: int | None = None, coar
 
     units = {"albedo": "dB PSNR", "normal": "deg mean angle", "roughness": "L1", "specular": "L1",
              "transmittance": "L1", "opacity": "Jaccard"}
-    gates = {"albedo": MapGate(w_albedo, None, fig_albedo, _reason(w_albedo, fig_albedo, units["albedo"]))}
+    gates = {"albedo": albedo_gate}
     for m, per_set in scores.items():
         w, figures = choose_weight(per_set)
         if m == "opacity" and 0 < w < 0.5:
@@ -216,5 +285,7 @@ def fit_calibration(datasets, models_dir=None, *, limit: int | None = None, coar
         datasets=tuple(str(Path(f)) for f in datasets),
         criterion=("per map, the weight on 0, 0.1, ..., 1 with the best mean gain over the default that loses on no "
                    f"held-out set, a set's mean gain taken {_STANDARD_ERRORS:g} standard error below its mean (albedo: "
-                   "may lose up to 0.3 dB on a set, and at most 1 in 12 scans of any set may be worse by > 0.5 dB)"))
+                   "may lose up to 0.3 dB on a set, and at most 1 in 12 scans of any set may be worse by > 0.5 dB; "
+                   "then, by the same rule, a higher weight for scans whose claimed shading reaches a threshold on "
+                   "0.02, 0.03, ..., 0.6)"))
 

@@ -124,11 +124,12 @@ def evaluate(dataset, models_dir=None, *, limit: int | None = None, coarse: bool
         diffuse = Scan(image=srgb_to_linear(s.diffuse), ppi=s.ppi, illumination="diffuse")
         no_delight = DelitScan.from_scan(lit, reason="evaluation baseline: no delighting")
         delit = delight(lit, model=dm, coarse=coarse) if dm is not None else None
-        w_albedo = calibration.gate("albedo").weight
-        shipped = None if delit is None else gate_albedo(lit, delit, w_albedo)
+        shipped = None if delit is None else gate_albedo(lit, delit, calibration.gate("albedo"))
         base = delighting_table(s.diffuse, s.directional, encoding="srgb")
         d_rows["no delighting"].append(base)
         record = {"index": i, "psnr_no_delighting": base["PSNR"]}
+        if shipped is not None:
+            record |= {k: shipped.details[k] for k in ("calibrated_weight", "claimed_shading") if k in shipped.details}
         if delit is not None:
             row = delighting_table(s.diffuse, linear_to_srgb(delit.albedo), encoding="srgb")
             d_rows["delight"].append(row)
@@ -148,7 +149,7 @@ def evaluate(dataset, models_dir=None, *, limit: int | None = None, coarse: bool
             if delit is not None:
                 est = estimate_svbsdf(delit, lit, model=sm)
                 estimates |= {"delight + svbsdf, ungated": est, "opaque": est.replace(**opaque)}
-                gated = est if shipped is delit else estimate_svbsdf(shipped, lit, model=sm)
+                gated = est if shipped.albedo is delit.albedo else estimate_svbsdf(shipped, lit, model=sm)
                 estimates["delight + svbsdf"] = gate_svbsdf(gated, calibration)
             for name, row in svbsdf_tables(gt, estimates).items():  # the ground truth is rendered once
                 s_rows[name].append(row)
@@ -164,7 +165,9 @@ def evaluate(dataset, models_dir=None, *, limit: int | None = None, coarse: bool
         "coarse_pass": bool(coarse),
         "models": {k: m.info.to_json() for k, m in (("delight", dm), ("svbsdf", sm)) if m is not None},
         "calibration": {"path": calibration.path, "criterion": calibration.criterion,
-                        "weights": {m: calibration.gate(m).weight for m in calibration.gates}},
+                        "weights": {m: calibration.gate(m).weight for m in calibration.gates},
+                        "albedo_gate": {k: v for k, v in calibration.gate("albedo").to_json().items()
+                                        if k in ("weight", "strong_weight", "strong_threshold")}},
         "delighting": {"rows": table(d_rows, ("PSNR", "SSIM", "dE", "FLIP", "LPIPS"))},
         "notes": {"LPIPS": LPIPS_UNAVAILABLE,
                   "means": "infinite PSNRs (identical images) and undefined correlations are left out of means"},
