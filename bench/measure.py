@@ -151,10 +151,14 @@ def run_turned(count, size, turns, *, lamp_known=True, networks=None, backings=F
             a, b = a - a.mean(), b - b.mean()
             row["height_corr"] = float((a * b).sum() / max(np.sqrt((a * a).sum() * (b * b).sum()), 1e-30))
             row["height_rms_rel"] = float(np.sqrt(((a - b) ** 2).mean()) / max(b.std(), 1e-30))
-        row["coverage"] = m.report["photometric"]["coverage"]
-        row["residual"] = m.report["photometric"]["residual_median_relative"]
-        row["glint"] = m.report["photometric"]["glint_fraction"]
-        row["gloss_measured"] = m.report["gloss"]["measured"]
+        # a set whose registration is doubtful measures nothing from the turns (the single-scan fallback ships)
+        gate = m.report.get("registration_gate") or {}
+        row["reg_refused"] = gate.get("trusted") is False
+        photometric = m.report["photometric"] or {}
+        row["coverage"] = photometric.get("coverage", float("nan"))
+        row["residual"] = photometric.get("residual_median_relative", float("nan"))
+        row["glint"] = photometric.get("glint_fraction", float("nan"))
+        row["gloss_measured"] = (m.report["gloss"] or {}).get("measured", False)
         row["lamp_found"] = m.report["lamp"]["azimuth_source"]
         row["lamp_side_ok"] = m.report["lamp"]["azimuth_deg"] == {"right": 0, "top": 90, "left": 180,
                                                                     "bottom": 270}[side]
@@ -217,6 +221,10 @@ def print_turned(title, rows, turns, networks):
             print(f"mean normal error {ne:.2f} deg (target <= {TARGETS['normal4_deg']:g}"
                   + (f", and below the networks' {_mean(ok, 'normal_net'):.2f}" if networks else "") + "): "
                   + ("met" if ne <= TARGETS["normal4_deg"] else "NOT met"))
+        refused = [r for r in ok if r.get("reg_refused")]
+        print(f"registration gate refused {len(refused)}/{len(ok)} sets"
+              + "".join(f"; {r['seed']} ({r['family']}, {r['reg_mean']:.2f} px)"
+                        for r in refused))
         reg = _mean(ok, "reg_mean")
         sub_px = sum(r["reg_mean"] < 1.0 for r in ok)
         print(f"registration error {reg:.2f} px mean; {sub_px}/{len(ok)} sets under 1 px "

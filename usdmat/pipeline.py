@@ -315,7 +315,7 @@ def convert(path_or_scan, out_dir, *, name=None, options=None, models_dir=None, 
                 scan0, svbsdf, turned=tuple(turned), black=black_backing, backlit=backlit,
                 backlit_empty=backlit_empty, ppi=ppi, options=measure, progress=progress)
         del scan0
-        map_sources.update(measured_maps)
+        measured_step.merge_maps(map_sources, measured_maps)
 
     extra = {
         "stages": timer.stages + ["export"],

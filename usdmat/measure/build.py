@@ -17,8 +17,10 @@ from usdmat.color import luminance
 from usdmat.errors import InputError
 from usdmat.material import Svbsdf
 from usdmat.measure.photometric import TILT_SHRINK_STRENGTH, plain_tilt, tilt_factor, tilt_noise, tilt_shrink
+from usdmat.measure.registration_gate import OUTLINE_RESIDUAL_MAX, judge_registration
 
-__all__ = ["ALBEDO_ESTIMATORS", "ALBEDO_MISFIT_MAX", "FIT_MISFIT_MAX", "PAIR_SATURATION", "MeasureOptions", "Measurement", "measure_set"]
+__all__ = ["ALBEDO_ESTIMATORS", "ALBEDO_MISFIT_MAX", "FIT_MISFIT_MAX", "GATED_TURNS", "PAIR_SATURATION", "MeasureOptions",
+           "Measurement", "measure_set"]
 
 #: A pixel whose four observations miss the Lambertian fit by more than this (RMS, relative to its albedo) keeps the
 #: single-scan albedo. Chosen with the default estimator (the scans' mean over the tilt factor) on synthetic training
@@ -50,6 +52,11 @@ class MeasureOptions:
     albedo_estimator : four or more turns: "mean" (the mean of the scans, brightened for the fit's tilt less its
         noise: `usdmat.measure.photometric.tilt_factor`) or "fit" (the photometric fit's own albedo, gated by its
         misfit)
+    registration_residual_max : do no harm on registration (`usdmat.measure.registration_gate`): a later scan placed
+        by its outline alone whose registered outline misses scan 0's by more than this (px RMS on the registration
+        grid; default `OUTLINE_RESIDUAL_MAX`) is doubtful, and then nothing that compares the registered scans ships
+        (albedo, normals, height, gloss keep the single-scan fallback); sets of `GATED_TURNS` scans or more; None:
+        every placement is trusted
     """
 
     lamp_incidence_deg: float | None = None
@@ -61,6 +68,7 @@ class MeasureOptions:
     ridge: float = 0.0
     albedo_misfit_max: float | None = ALBEDO_MISFIT_MAX
     albedo_estimator: str = "mean"
+    registration_residual_max: float | None = OUTLINE_RESIDUAL_MAX
 
     def __post_init__(self) -> None:
         from usdmat.measure.lamp import SIDES
@@ -76,6 +84,10 @@ class MeasureOptions:
                              f"got {self.albedo_estimator!r}")
         if self.albedo_misfit_max is not None and not self.albedo_misfit_max > 0:
             raise InputError(f"albedo_misfit_max must be > 0 or None, got {self.albedo_misfit_max!r}")
+        if self.registration_residual_max is not None and not (
+                np.isfinite(self.registration_residual_max) and self.registration_residual_max > 0):
+            raise InputError(f"registration_residual_max must be a finite number > 0 or None, "
+                             f"got {self.registration_residual_max!r}")
         if not 0 < self.ring_tol < 1 or not 0 < self.shadow_ratio < 1 or self.lid_spread_px < 0 or self.ridge < 0:
             raise InputError("ring_tol and shadow_ratio must lie in (0, 1); lid_spread_px and ridge must be >= 0")
 
@@ -102,6 +114,11 @@ class Measurement:
 #: An observation at or above this (any channel, linear) is clipped; such a pixel keeps the single-scan albedo
 #: (as in `usdmat.measure.photometric.solve`).
 PAIR_SATURATION = 0.98
+
+#: Sets of this many turned scans or more are held to the registration gate (`usdmat.measure.registration_gate`); a
+#: half-turn pair's verdict is only recorded: on training pairs (seeds 970000-970039, 971000-971029) the 6 of 68 it
+#: would have refused all gained over the scan, and refusing them removed no loser.
+GATED_TURNS = 3
 
 #: The four-turn albedo estimators (`MeasureOptions.albedo_estimator`).
 ALBEDO_ESTIMATORS = ("mean", "fit")
@@ -230,6 +247,14 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
         eye = np.array([[1.0, 0, 0], [0, 1.0, 0]])
         reg = Registration((Placement(0, eye, 0, 0.0, (0.0, 0.0), 0.0, 1.0, float("nan"), float("nan"),
                                       "identity"),), silhouette(ref.image), tuple(shape))
+    # do no harm on registration: the measured maps compare the registered scans pixel by pixel, so a placement its
+    # own evidence does not pin to about a pixel ships none of them (the single-scan fallback does). Three turns or
+    # more: a half-turn pair's mean lost nothing to the placements the gate doubts on training sets (all 6 it would
+    # have refused gained), so a pair's verdict is recorded, not applied
+    verdict = None if len(turned) < 2 else judge_registration(reg, residual_max=opts.registration_residual_max,
+                                                              names=names)
+    gate_applies = len(turned) >= GATED_TURNS
+    refused = verdict is not None and not verdict.trusted and gate_applies
     notify("register", 1)
     lamp = resolve_lamp(incidence_deg=opts.lamp_incidence_deg, side=opts.lamp_side, device=ref.device,
                         image=ref.image, outline=reg.outline)
@@ -273,7 +298,7 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
         return single
 
     notify("photometric", 0)
-    if len(turned) > 1:
+    if len(turned) > 1 and not refused:
         lights = lamp_directions(lamp, [p.matrix for p in reg.placements])
         ps = solve(images, valid, lights, ring_tol=opts.ring_tol, shadow_ratio=opts.shadow_ratio, ridge=opts.ridge)
         measured = ps.measured & region
@@ -390,6 +415,12 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
                                          "no rim shadow): measured normals would be turned or inverted, so the "
                                          + ("single-scan estimate is kept" if est is not None else "flat default "
                                             "is kept"))
+    elif refused:
+        src = "estimated" if est is not None else "default"
+        why = (f"not measured ({verdict.reason}); " + ("the single-scan estimate is kept" if est is not None else
+                                                        "scan 0 itself is kept"))
+        maps = {"albedo": _map_record(src, 0.0, why, refused="registration"),
+                "normal": _map_record(src, 0.0, why + ("" if est is not None else " (flat)"), refused="registration")}
     elif len(turned) == 2:
         src = "estimated" if est is not None else "default"
         why_albedo = (f"mean of the two half-turn scans (their shading along the lamp's axis cancels); the other "
@@ -410,8 +441,8 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
         maps["roughness"] = _map_record("measured", gloss.measured_fraction, why, constant=gloss.roughness)
         maps["specular"] = _map_record("measured", gloss.measured_fraction, why, constant=gloss.specular)
     else:
-        why = ("no glints" if gloss is None or gloss.measured_fraction == 0 else
-               "the glints are not explained by a specular lobe") + ": "
+        why = ("not measured (the registration is doubtful)" if refused else "no glints" if gloss is None or
+               gloss.measured_fraction == 0 else "the glints are not explained by a specular lobe") + ": "
         if est is not None:
             roughness, specular = np.array(est.roughness), np.array(est.specular)
             maps["roughness"] = _map_record("estimated", 0.0, why + "single-scan estimate kept")
@@ -439,11 +470,14 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
 
     height = integrate_normals(normal, ref.texel_size, region=region)
     maps["height"] = _map_record("measured" if share > 0 and lamp_known else "default", share if lamp_known else 0.0,
-                                 "integrated from the normals (Frankot-Chellappa)")
+                                 "integrated from the normals (Frankot-Chellappa)"
+                                 + (f"; not measured ({verdict.reason})" if refused else ""),
+                                 **({"refused": "registration"} if refused else {}))
     report = {
         "kind": "measured",
         "set": scan_set.to_dict(),
         "registration": reg.to_dict(),
+        "registration_gate": None if verdict is None else {**verdict.to_dict(), "applied": gate_applies},
         "lamp": lamp.to_dict(),
         "photometric": photometric,
         "gloss": None if gloss is None else gloss.to_dict(),

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from usdmat.errors import InputError
 
-__all__ = ["check_headers", "measured_svbsdf", "wanted"]
+__all__ = ["check_headers", "measured_svbsdf", "merge_maps", "wanted"]
 
 
 def wanted(turned=(), black=None, backlit=None) -> bool:
@@ -65,8 +65,9 @@ def measured_svbsdf(scan0, estimated, *, turned=(), black=None, backlit=None, ba
     -------
     (Svbsdf, maps, record) : the measured material (metadata kept from ``estimated``; its ``height`` set where the
     height was measured, which the exporters write as the displacement texture), report.json's ``extra.maps``
-    entries of the maps it measured (the others keep the pipeline's entries), and ``extra.measure`` (which also
-    says why each other map was not measured)
+    entries of the maps it measured and of those whose measurement was refused (``refused``: see `merge_maps`; the
+    others keep the pipeline's entries), and ``extra.measure`` (which also says why each other map was not
+    measured)
     """
     from usdmat.capture.scan import read_scan
     from usdmat.measure.build import measure_set
@@ -78,5 +79,22 @@ def measured_svbsdf(scan0, estimated, *, turned=(), black=None, backlit=None, ba
     scan_set = ScanSet((scan0,) + tuple(read(p) for p in turned), read(black), read(backlit), read(backlit_empty))
     result = measure_set(scan_set, options=options, estimate=lambda _scan: estimated, progress=progress)
     svbsdf = result.svbsdf.replace(metadata={**estimated.metadata, "measured": result.svbsdf.metadata["measured"]})
-    maps = {k: v for k, v in result.report["maps"].items() if v["source"] == "measured"}
+    maps = {k: v for k, v in result.report["maps"].items() if v["source"] == "measured" or "refused" in v}
     return svbsdf, maps, result.report
+
+
+def merge_maps(sources: dict, measured: dict) -> dict:
+    """The pipeline's ``extra.maps`` entries updated with `measured_svbsdf`'s, in place (returned too).
+
+    A measured entry replaces the pipeline's. A refused one (a measurement that would have done harm, e.g. on a
+    doubtful registration) keeps the pipeline's source and confidence, which say what ships, and adds why the
+    measurement did not: ``refused`` and the reason appended to the pipeline's.
+    """
+    for name, entry in measured.items():
+        mine = sources.get(name)
+        if "refused" in entry and entry["source"] != "measured" and mine is not None:
+            sources[name] = {**mine, "refused": entry["refused"],
+                             "reason": "; ".join(r for r in (mine.get("reason"), entry.get("reason")) if r)}
+        else:
+            sources[name] = entry
+    return sources
