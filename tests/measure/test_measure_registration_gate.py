@@ -167,3 +167,29 @@ def test_a_half_turn_pairs_verdict_is_recorded_not_applied():
     gate = m.report["registration_gate"]
     assert not gate["trusted"] and gate["applied"] is False and gate["doubtful_scans"] == [1]
     assert m.report["maps"]["albedo"]["source"] == "measured" and "refused" not in m.report["maps"]["albedo"]
+
+
+def test_convert_reports_why_the_measured_maps_did_not_ship(tmp_path, monkeypatch):
+    """`usdmat convert` on a set with a misplaced scan: report.json keeps the single-scan maps' own source and
+    confidence, and says why the measurement was refused; no displacement is exported."""
+    import json
+
+    from usdmat import cli
+    from usdmat.synth.turned import write_turned_set
+
+    folder = tmp_path / "set"
+    write_turned_set(folder, render_turned_set(1, 96, turns=4, families=["twill"]))
+    _forced(monkeypatch, 3.0)
+    out = tmp_path / "out"
+    rc = cli.main(["convert", *[str(folder / f"scan_{i}.tif") for i in range(4)], "-o", str(out), "--name", "swatch",
+                   "--lamp-side", "top", "--lamp-incidence", "30", "--quiet"])
+    assert rc == 0
+    extra = json.loads((out / "swatch" / "report.json").read_text())["extra"]
+    gate = extra["measure"]["registration_gate"]
+    assert gate["trusted"] is False and gate["applied"] is True and gate["doubtful_scans"] == [1]
+    for name in ("albedo", "normal"):
+        entry = extra["maps"][name]
+        assert entry["source"] in ("estimated", "default") and entry["refused"] == "registration"
+        assert "registration doubtful: scan 1 (" in entry["reason"]
+    assert extra["maps"]["height"]["source"] == "default" and "displacement" not in extra
+    assert cli.main(["check", str(out / "swatch" / "swatch.usda")]) == 0
