@@ -269,7 +269,8 @@ def big_child(folder: str) -> None:
     wall = time.perf_counter() - t0
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     print(json.dumps({"wall": wall, "read": t_read, "stages": stages, "peak_rss": peak,
-                      "coverage": m.report["photometric"]["coverage"],
+                      "coverage": (m.report["photometric"] or {}).get("coverage"),
+                      "registration_trusted": (m.report["registration_gate"] or {}).get("trusted"),
                       "max_residual_px": m.report["registration"]["max_residual_px"]}))
 
 
