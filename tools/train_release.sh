@@ -9,7 +9,8 @@
 # The delighting recipe has two stages: configs/delight_supervised.toml, then configs/delight_identity.toml started
 # from the first stage's weights (its `--init`).
 #
-# Environment: USDMAT (the command, default `usdmat`), COUNT (scans per calibration/evaluation set, default 24),
+# Environment: USDMAT (the command, default `usdmat`), CAL_COUNT (scans per calibration set, default 96), COUNT
+# (scans per evaluation set, default 24),
 # SIZE (their pixels per side, default usdmat synth's). RUNS/models/ ends up holding delight.onnx, svbsdf.onnx and
 # calibration.json, ready to copy into usdmat/models/ once the figures in RUNS/eval/*.json earn it.
 set -euo pipefail
@@ -19,6 +20,7 @@ MINUTES=${2:-60}
 SVBSDF_CONFIG=${3:-configs/svbsdf_gloss.toml}
 USDMAT=${USDMAT:-usdmat}
 COUNT=${COUNT:-24}
+CAL_COUNT=${CAL_COUNT:-96}
 SIZE_ARGS=()
 if [ -n "${SIZE:-}" ]; then SIZE_ARGS=(--size "$SIZE"); fi
 
@@ -32,9 +34,10 @@ train() {  # task run-name config [more arguments for a new run]
 }
 
 synth() {  # name seed args...
-    local out="$RUNS/sets/$1"
+    local out="$RUNS/sets/$1" count=$COUNT
+    if [[ $1 == cal_* ]]; then count=$CAL_COUNT; fi
     if [ ! -f "$out/index.json" ]; then
-        "$USDMAT" synth -o "$out" --count "$COUNT" "${SIZE_ARGS[@]}" --seed "$2" "${@:3}"
+        "$USDMAT" synth -o "$out" --count "$count" "${SIZE_ARGS[@]}" --seed "$2" "${@:3}"
     fi
 }
 

@@ -24,6 +24,7 @@ from usdmat.inference.confidence import (
     gate_albedo,
     gate_svbsdf,
     load_calibration,
+    map_provenance,
 )
 from usdmat.inference.delight import DelitScan
 from usdmat.material import Svbsdf
@@ -225,6 +226,14 @@ def test_claimed_shading_is_the_local_change_of_log_luminance(rng):
     for reps in ((1, 3), (5, 4)):
         big = np.tile(tile, reps + (1,))
         assert claimed_shading(big, np.tile(_shaded(tile, 0.3), reps + (1,))) == pytest.approx(tile_claim, rel=1e-3)
+    # the tiles sit in the middle of equal cells: a 100 px bare-lid border (nothing delit there) is not read
+    lid = np.full((2048, 2048, 3), 0.9, np.float32)
+    lid[100:-100, 100:-100] = rng.uniform(0.05, 0.8, (1848, 1848, 3))
+    delit = _shaded(lid, 0.3)
+    delit[:100], delit[-100:], delit[:, :100], delit[:, -100:] = lid[:100], lid[-100:], lid[:, :100], lid[:, -100:]
+    inner = np.s_[100:-100, 100:-100]
+    assert claimed_shading(lid, delit) == pytest.approx(claimed_shading(lid[inner], delit[inner]), rel=0.01)
+    assert np.isnan(claimed_shading(scan, np.full_like(scan, np.nan)))
     with pytest.raises(ValueError, match="shape"):
         claimed_shading(scan, scan[:10])
 
@@ -257,6 +266,12 @@ def test_a_per_scan_albedo_gate_trusts_strongly_shaded_scans_more():
         assert gated.details["claimed_shading"] == pytest.approx(amplitude, rel=0.05)
         assert_close(gated.albedo, scan.image + np.float32(weight) * (delit.albedo - scan.image))
     assert "claimed_shading" not in gate_albedo(scan, delit, MapGate(0.4)).details
+    # an estimate that is not finite claims nothing: the base weight, and the report says why
+    broken = gate_albedo(scan, DelitScan(albedo=np.full_like(scan.image, np.nan), ppi=600, details={}), gate)
+    assert broken.details["calibrated_weight"] == 0.1 and broken.details["claimed_shading"] is None
+    gates["albedo"] = gate
+    reason = map_provenance(Calibration(gates=gates), delighted=True, albedo=broken.details)["albedo"]["reason"]
+    assert reason.startswith("claimed shading not finite: weight 0.1")
 
 
 def test_choose_strong_weight_opens_only_where_the_claim_predicts_a_gain(rng):
@@ -269,9 +284,9 @@ def test_choose_strong_weight_opens_only_where_the_claim_predicts_a_gain(rng):
     scores = {"shaded": np.where(strong[:, None], 2.0, -1.0) * grid, "clean": -3.0 * np.ones((n, 1)) * grid}
     assert choose_weight(scores)[0] == 0.0
     weight, threshold, figures = choose_strong_weight(scores, shading, 0.0)
-    assert weight == 1.0 and 0.1 < threshold <= 0.4  # the highest threshold that takes every strong scan
+    assert weight == 1.0 and threshold == 0.4  # the highest threshold that takes every strong scan (0.40-0.42)
     assert figures["shaded"]["gain"] == pytest.approx(1.0) and figures["clean"]["gain"] == 0.0
-    # a claim unrelated to the gain opens nothing
+    # a claim that rises with the loss, not the gain, opens nothing
     shading = {"shaded": rng.permutation(shading["shaded"]), "clean": rng.uniform(0, 0.5, n)}
     shading["shaded"][strong] = rng.uniform(0, 0.1, n // 2)
     scores["clean"] = np.where(shading["clean"][:, None] > 0.25, -3.0, 0.0) * grid

@@ -12,8 +12,8 @@ __all__ = ["EXAMPLE", "HELP", "add_arguments", "run"]
 HELP = ("Fit per-map confidence gates (estimate vs. constant default) on held-out synth datasets; writes "
         "calibration.json, which `usdmat convert` needs to ship any estimated map.")
 EXAMPLE = """\
-usdmat synth -o cal/mixed --count 24 --seed 8101 --pool val
-usdmat synth -o cal/clean --count 24 --seed 8104 --pool val --clean
+usdmat synth -o cal/mixed --count 96 --seed 8101 --pool val
+usdmat synth -o cal/clean --count 96 --seed 8104 --pool val --clean
 usdmat calibrate cal/mixed cal/clean --models runs/models
 """
 

@@ -16,10 +16,13 @@ but hurts one kind of material (say, T on opaque sheets) is shrunk or not shippe
 ships and the map is reported as "default".
 
 The albedo's gate may also be per scan: M_D's own *claimed shading* (:func:`claimed_shading`, how far it changed
-the scan locally) is large where a scan really is lit from one side (relief, cast shadows) and smaller where it mistakes a
-print or a diffuse-lit sheet for a shaded one, so a scan whose claim reaches the gate's ``strong_threshold`` gets
-its ``strong_weight`` instead of ``weight`` (both fitted on held-out scans by the same rule). A calibration belongs to the exact model files it was fitted for
-(their sha256): with none, or one for other files, every estimated map falls back to its default.
+the scan locally) is large where a scan really is lit from one side (relief, cast shadows) and smaller where it
+mistakes a print or a diffuse-lit sheet for a shaded one, so a scan whose claim reaches the gate's
+``strong_threshold`` gets its ``strong_weight`` instead of ``weight`` (both fitted on held-out scans by the same
+rule). The pair is optional in the file: usdmat before it reads such a calibration as ``weight`` for every scan.
+
+A calibration belongs to the exact model files it was fitted for (their sha256): with none, or one for other
+files, every estimated map falls back to its default.
 """
 
 from __future__ import annotations
@@ -265,8 +268,9 @@ def claimed_shading(scan: np.ndarray, delit: np.ndarray) -> float:
 
     0.1 is a 10% local change on average. High-passed, so that a change of exposure or the lamp's slow fall-off
     over a large scan (which only the coarse pass of a large scan removes) does not count: relief shading and cast
-    shadows are what tell a scan lit from one side. Measured on 256 px tiles (at most 4 x 4, evenly spread), the
-    size of the scans the gates are fitted on, and averaged. Both images are the same shape, (H, W, 3), linear.
+    shadows are what tell a scan lit from one side. Measured on 256 px tiles (at most 4 x 4, each centred in an
+    equal cell), the size of the scans the gates are fitted on, and averaged. Both images are the same shape,
+    (H, W, 3), linear; NaN if the estimate is not finite.
     """
     from scipy.ndimage import gaussian_filter
 
@@ -274,10 +278,13 @@ def claimed_shading(scan: np.ndarray, delit: np.ndarray) -> float:
         raise ValueError(f"scan {scan.shape} and delit {delit.shape} differ in shape")
 
     def starts(size):
+        # each tile centred in one of up to 4 equal cells: spread over the scan, and off its very edges, where a
+        # scan often shows lid or margin rather than material
         if size <= _SHADING_TILE:
             return [0]
-        count = min(_SHADING_TILES, math.ceil(size / _SHADING_TILE))
-        return sorted({round(i * (size - _SHADING_TILE) / (count - 1)) for i in range(count)})
+        count = min(_SHADING_TILES, size // _SHADING_TILE)
+        cell = size / count
+        return [min(size - _SHADING_TILE, max(0, round((i + 0.5) * cell - _SHADING_TILE / 2))) for i in range(count)]
 
     def log_luminance(image):
         return np.log(np.maximum(image.mean(axis=-1, dtype=np.float32), np.float32(_SHADING_FLOOR)))
@@ -286,7 +293,8 @@ def claimed_shading(scan: np.ndarray, delit: np.ndarray) -> float:
     for y in starts(scan.shape[0]):
         for x in starts(scan.shape[1]):
             window = np.s_[y:y + _SHADING_TILE, x:x + _SHADING_TILE]
-            ratio = log_luminance(delit[window]) - log_luminance(scan[window])
+            # the scan clipped to [0, 1] as it is blended (gate_albedo), the estimate as it is
+            ratio = log_luminance(delit[window]) - log_luminance(np.clip(scan[window], 0.0, 1.0))
             ratio -= gaussian_filter(ratio, _SHADING_SIGMA, mode="reflect")
             claims.append(float(np.mean(np.abs(ratio), dtype=np.float64)))
     return float(np.mean(claims))
@@ -308,15 +316,18 @@ def gate_albedo(scan, delit, gate: MapGate):
     """
     from dataclasses import replace
 
-    image = np.clip(scan.image, 0.0, 1.0)
     details = dict(delit.details)
     shading = None
     if gate.per_scan:
-        shading = claimed_shading(image, delit.albedo)
+        shading = claimed_shading(scan.image, delit.albedo)
+        if not math.isfinite(shading):  # a broken estimate claims nothing: the base weight
+            shading = None
         details |= {"claimed_shading": shading, "strong_threshold": float(gate.strong_threshold)}
     weight = gate.weight_for(shading)
     details["calibrated_weight"] = weight
-    albedo = delit.albedo if weight >= 1.0 else blend_albedo(image, delit.albedo, weight)
+    if weight >= 1.0:
+        return replace(delit, details=details)
+    albedo = blend_albedo(np.clip(scan.image, 0.0, 1.0), delit.albedo, weight)
     return replace(delit, albedo=albedo, details=details)
 
 
@@ -405,8 +416,9 @@ def map_provenance(calibration: Calibration, *, delighted: bool, albedo: dict | 
             weight = float(albedo["calibrated_weight"])
             if "claimed_shading" in albedo:
                 shading, threshold = albedo["claimed_shading"], albedo["strong_threshold"]
-                reason = (f"claimed shading {shading:.3f} {'>=' if shading >= threshold else '<'} {threshold:g}: "
-                          f"weight {weight:g}; {g.reason}")
+                claim = ("claimed shading not finite" if shading is None else
+                         f"claimed shading {shading:.3f} {'>=' if shading >= threshold else '<'} {threshold:g}")
+                reason = f"{claim}: weight {weight:g}; {g.reason}"
         entry = {"source": "estimated" if weight > 0 else "default", "confidence": weight, "reason": reason}
         if name == "albedo" and not delighted:
             # a dual-lamp scan lights the sample from both sides: the scan is the albedo, no network involved
