@@ -264,8 +264,10 @@ def big_child(folder: str) -> None:
     def progress(stage, done, total):
         stages[f"{stage}.{'end' if done else 'start'}"] = time.perf_counter() - t0
 
-    m = measure_set(scan_set, options=MeasureOptions(lamp_incidence_deg=lamp["incidence_deg"], lamp_side=side),
-                    progress=progress)
+    # the whole measurement is timed: the registration gate (which costs nothing) is off, since this set's outlines
+    # are upsampled 4x from a rendering and no longer pin the placement to a pixel, and a refused set skips most of it
+    options = MeasureOptions(lamp_incidence_deg=lamp["incidence_deg"], lamp_side=side, registration_residual_max=None)
+    m = measure_set(scan_set, options=options, progress=progress)
     wall = time.perf_counter() - t0
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     print(json.dumps({"wall": wall, "read": t_read, "stages": stages, "peak_rss": peak,
