@@ -207,6 +207,21 @@ def test_cli_convert_summary(models, scan_file, tmp_path, capsys):
     out = capsys.readouterr().out
     assert code == 0
     assert "illumination" in out and "valid" in out and "denim_scan" in out
+    # where each map came from: these test models are trusted at full weight
+    maps_row = next(line for line in out.splitlines() if line.startswith("maps"))
+    assert "estimated: albedo, normal" in maps_row and "default" not in maps_row
+
+
+def test_cli_convert_summary_names_each_maps_source_and_weight(scan_file, tmp_path, capsys):
+    # the shipped models and calibration: a per-scan albedo weight, every other map its default
+    code = main(["convert", str(scan_file), "-o", str(tmp_path), "--threads", "1", "--no-preview"])
+    out = " ".join(capsys.readouterr().out.split())  # rich wraps the table to the terminal
+    assert code == 0
+    report = json.loads((tmp_path / "denim_scan" / "report.json").read_text())
+    albedo, delight = report["extra"]["maps"]["albedo"], report["extra"]["delight"]
+    claim = f"claimed shading {delight['claimed_shading']:.3f}"
+    assert f"estimated: albedo (weight {albedo['confidence']:g}: {claim}" in out
+    assert "default: normal, roughness, specular, transmittance, opacity" in out
 
 
 def test_cli_cutout_cuts_a_sample_on_the_lid_out_and_ships_its_holes(tmp_path, capsys):

@@ -84,7 +84,30 @@ def _seconds(value) -> str:
     return f"{value:6.1f} s" if value >= 1 else f"{value * 1000:6.0f} ms"
 
 
+def _map_sources(maps: dict, delight: dict) -> str:
+    """One line on where each map came from: measured, estimated (with the weight it shipped at, and for the albedo
+    the claimed shading that chose it) or default."""
+    groups = []
+    for source in ("measured", "estimated", "default"):
+        names = []
+        for name, entry in maps.items():
+            if entry.get("source") != source:
+                continue
+            weight = float(entry.get("confidence", 1.0))
+            if source == "estimated" and name == "albedo" and delight.get("claimed_shading") is not None:
+                claim, threshold = delight["claimed_shading"], delight["strong_threshold"]
+                name += (f" (weight {weight:g}: claimed shading {claim:.3f} "
+                         f"{'>=' if claim >= threshold else '<'} {threshold:g})")
+            elif source == "estimated" and weight < 1.0:
+                name += f" (weight {weight:g})"
+            names.append(name)
+        if names:
+            groups.append(f"{source}: {', '.join(names)}")
+    return "; ".join(groups)
+
+
 def _summary(console, report) -> None:
+    from rich.markup import escape
     from rich.table import Table
 
     data = report.to_json()
@@ -107,6 +130,9 @@ def _summary(console, report) -> None:
         table.add_row("coarse pass", ("on: " if coarse.get("used") else "off: ") + coarse.get("reason", ""))
     for kind, record in (extra.get("models") or {}).items():
         table.add_row(f"model {kind}", f"{record.get('version')} ({str(record.get('sha256', ''))[:12]})")
+    maps = extra.get("maps") or {}
+    if maps:
+        table.add_row("maps", escape(_map_sources(maps, extra.get("delight") or {})))
     timings = extra.get("timings", {})
     stage_times = [f"{k} {_seconds(timings[k]).strip()}" for k in ("read", "delight", "svbsdf", "export")
                    if k in timings]

@@ -282,7 +282,7 @@ def claimed_shading(scan: np.ndarray, delit: np.ndarray) -> float:
         # scan often shows lid or margin rather than material
         if size <= _SHADING_TILE:
             return [0]
-        count = min(_SHADING_TILES, size // _SHADING_TILE)
+        count = min(_SHADING_TILES, math.ceil(size / _SHADING_TILE))  # (cells narrower than a tile: tiles overlap)
         cell = size / count
         return [min(size - _SHADING_TILE, max(0, round((i + 0.5) * cell - _SHADING_TILE / 2))) for i in range(count)]
 
