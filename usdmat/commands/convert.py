@@ -87,6 +87,8 @@ def _seconds(value) -> str:
 def _map_sources(maps: dict, delight: dict) -> str:
     """One line on where each map came from: measured, estimated (with the weight it shipped at, and for the albedo
     the claimed shading that chose it) or default."""
+    from usdmat.inference.confidence import describe_claim
+
     groups = []
     for source in ("measured", "estimated", "default"):
         names = []
@@ -94,10 +96,9 @@ def _map_sources(maps: dict, delight: dict) -> str:
             if entry.get("source") != source:
                 continue
             weight = float(entry.get("confidence", 1.0))
-            if source == "estimated" and name == "albedo" and delight.get("claimed_shading") is not None:
-                claim, threshold = delight["claimed_shading"], delight["strong_threshold"]
-                name += (f" (weight {weight:g}: claimed shading {claim:.3f} "
-                         f"{'>=' if claim >= threshold else '<'} {threshold:g})")
+            claim = describe_claim(delight) if name == "albedo" else None
+            if source == "estimated" and claim:
+                name += f" (weight {weight:g}: {claim})"
             elif source == "estimated" and weight < 1.0:
                 name += f" (weight {weight:g})"
             names.append(name)

@@ -47,6 +47,7 @@ __all__ = [
     "blend_albedo",
     "claimed_shading",
     "default_svbsdf",
+    "describe_claim",
     "gate_albedo",
     "gate_svbsdf",
     "load_calibration",
@@ -399,6 +400,17 @@ def gate_svbsdf(svbsdf, calibration: Calibration):
     return svbsdf.replace(**changes) if changes else svbsdf
 
 
+def describe_claim(details: dict) -> str | None:
+    """"claimed shading 0.156 < 0.33" from a gated DelitScan's ``details`` (:func:`gate_albedo`); None when its
+    gate was one weight for every scan."""
+    if "claimed_shading" not in details:
+        return None
+    shading, threshold = details["claimed_shading"], details["strong_threshold"]
+    if shading is None:
+        return "claimed shading not finite"
+    return f"claimed shading {shading:.3f} {'>=' if shading >= threshold else '<'} {threshold:g}"
+
+
 def map_provenance(calibration: Calibration, *, delighted: bool, albedo: dict | None = None) -> dict:
     """report.json's ``extra.maps``: per map its source, confidence (the shrink weight) and why.
 
@@ -414,10 +426,8 @@ def map_provenance(calibration: Calibration, *, delighted: bool, albedo: dict | 
             weight = 1.0 if weight >= 0.5 else 0.0
         if name == "albedo" and albedo and "calibrated_weight" in albedo:
             weight = float(albedo["calibrated_weight"])
-            if "claimed_shading" in albedo:
-                shading, threshold = albedo["claimed_shading"], albedo["strong_threshold"]
-                claim = ("claimed shading not finite" if shading is None else
-                         f"claimed shading {shading:.3f} {'>=' if shading >= threshold else '<'} {threshold:g}")
+            claim = describe_claim(albedo)
+            if claim:
                 reason = f"{claim}: weight {weight:g}; {g.reason}"
         entry = {"source": "estimated" if weight > 0 else "default", "confidence": weight, "reason": reason}
         if name == "albedo" and not delighted:

@@ -146,17 +146,18 @@ def _psnr_srgb(reference_srgb: np.ndarray, test_linear: np.ndarray) -> float:
     return min(float(value), _PSNR_CAP) if math.isfinite(value) else _PSNR_CAP
 
 
-def _reason(weight: float, figures: dict, unit: str) -> str:
-    """One line for the report (scores are higher-is-better, so errors read as "better/worse by")."""
+def _reason(weight: float, figures: dict, unit: str, estimated: str | None = None) -> str:
+    """One line for the report (scores are higher-is-better, so errors read as "better/worse by"). `estimated`
+    replaces the "estimated at weight w" that starts it (a per-scan gate names both of its weights)."""
     def change(delta):
         return f"{'better' if delta > 0 else 'worse'} by {abs(delta):.3g} {unit}"
 
-    if weight == 0:
+    if weight == 0 and estimated is None:
         name, worst = min(figures.items(), key=lambda kv: kv[1]["full"] - kv[1]["default"])
         return (f"default: the estimate did not beat it on every held-out set (at full weight, "
                 f"{change(worst['full'] - worst['default'])} on {name})")
     gains = ", ".join(f"{k} {change(v['gain'])}" for k, v in figures.items())
-    return f"estimated at weight {weight:g}; against the default on held-out sets: {gains}"
+    return f"{estimated or f'estimated at weight {weight:g}'}; against the default on held-out sets: {gains}"
 
 
 def fit_calibration(datasets, models_dir=None, *, limit: int | None = None, coarse: bool = True,
@@ -239,10 +240,9 @@ def fit_calibration(datasets, models_dir=None, *, limit: int | None = None, coar
     w_albedo, fig_albedo = choose_weight(albedo_scores, **albedo_criterion)
     strong_w, threshold, fig_albedo = choose_strong_weight(albedo_scores, albedo_shading, w_albedo,
                                                            **albedo_criterion)
-    reason = _reason(w_albedo, fig_albedo, "dB PSNR")
-    if strong_w is not None:  # (the figures are for the pair; _reason at a weight > 0 only lists them)
-        reason = (f"estimated at weight {w_albedo:g}, and {strong_w:g} where M_D's claimed shading is >= "
-                  f"{threshold:g}; " + _reason(strong_w, fig_albedo, "dB PSNR").split("; ", 1)[1])
+    pair = (None if strong_w is None else
+            f"estimated at weight {w_albedo:g}, and {strong_w:g} where M_D's claimed shading is >= {threshold:g}")
+    reason = _reason(w_albedo, fig_albedo, "dB PSNR", pair)
     albedo_gate = MapGate(w_albedo, None, fig_albedo, reason, strong_w, threshold)
     # the L1-optimal constants for the defaults of roughness and specular
     constants = {"roughness": float(np.median(np.concatenate(truth_r))),
