@@ -7,9 +7,12 @@ import functools
 import numpy as np
 import pytest
 
+from usdmat.capture.scan import Scan
 from usdmat.color import srgb_to_linear
 from usdmat.errors import InputError
-from usdmat.measure.register import register, rescale_matrix
+from usdmat.measure import MeasureOptions, ScanSet, measure_set
+from usdmat.measure.lamp import SIDES, Lamp, shadow_direction
+from usdmat.measure.register import register, rescale_matrix, trim_shadow
 from usdmat.synth.turned import render_turned_set
 
 
@@ -130,3 +133,67 @@ def test_lid_is_kept_out_of_the_sample_rim():
     good = rim & valid
     assert good.sum() > 0.7 * rim.sum()
     assert float(np.abs(aware[good] - 0.04).max()) < 1e-3  # only sample texels enter a rim pixel
+
+
+def test_trim_shadow_moves_only_the_edges_facing_away_from_the_lamp():
+    yy, xx = np.mgrid[:64, :64]
+    disc = (xx - 32) ** 2 + (yy - 32) ** 2 <= 20 ** 2
+    trimmed = trim_shadow(disc, (0.0, 1.0), 3.0)  # the shadow falls downward (lamp at the top of the image)
+    rows = np.nonzero(trimmed[:, 32])[0]
+    assert rows.min() == np.nonzero(disc[:, 32])[0].min()  # the lit edge stays
+    assert rows.max() == np.nonzero(disc[:, 32])[0].max() - 3  # the shadowed one moves by the width
+    cols = np.nonzero(trimmed[32])[0]
+    assert 12 <= cols.min() <= 13 and 51 <= cols.max() <= 52  # edges along the shadow's direction barely move
+    assert trim_shadow(disc, (0.0, 1.0), 0.0) is disc
+
+
+def test_shadow_direction_points_away_from_a_known_lamp():
+    def lamp(side, source="option"):
+        return Lamp(30.0, SIDES[side], "option", source)
+
+    assert shadow_direction(lamp("bottom")) == pytest.approx((0.0, -1.0), abs=1e-9)  # shadow toward the top rows
+    assert shadow_direction(lamp("right")) == pytest.approx((-1.0, 0.0), abs=1e-9)
+    assert shadow_direction(lamp("top", "rim shadow")) == pytest.approx((0.0, 1.0), abs=1e-9)
+    assert shadow_direction(lamp("top", "default (no rim shadow found: lamp assumed at the top)")) is None
+
+
+@functools.lru_cache(maxsize=1)
+def _lifted_leather():
+    """A dark leather lifted off the glass under a 35-degree lamp, and the side its lamp is on."""
+    ts = render_turned_set(996006, 192, turns=4, families=["leather", "vinyl"])
+    lamp = ts.params["lamp"]["lamps"][0]
+    side = {("y", 1): "top", ("y", -1): "bottom", ("x", 1): "right", ("x", -1): "left"}[(lamp["axis"], lamp["side"])]
+    return ts, [srgb_to_linear(s) for s in ts.scans], side
+
+
+def test_the_rim_shadow_is_taken_out_of_the_outlines_that_place_the_scans():
+    # its rim shadow, fixed in the scanner, widens every outline on one side, which puts the placements of the
+    # outline-only scans 3 px off; trimmed, under half a pixel
+    ts, scans, side = _lifted_leather()
+    lamp = ts.params["lamp"]["lamps"][0]
+    away = shadow_direction(Lamp(lamp["incidence_deg"], SIDES[side], "option", "option"))
+    plain = register(scans)
+    trimmed = register(scans, shadow_away=away)
+    assert plain.shadow_px == 0.0 and 2.0 <= trimmed.shadow_px <= 4.0
+    assert trimmed.to_dict()["shadow_px"] == trimmed.shadow_px
+    assert [p.method for p in trimmed.placements[1:]] == ["silhouette"] * 3
+
+    def worst(reg):
+        return max(_placement_error(p, m, ts.truth.opacity) for p, m in zip(reg.placements[1:], ts.matrices[1:]))
+
+    assert worst(plain) > 2.0
+    assert worst(trimmed) < 0.6
+    # the trimmed outlines agree better, so their residual (what the registration gate reads) falls too
+    assert max(p.residual_px for p in trimmed.placements[1:]) < max(p.residual_px for p in plain.placements[1:])
+
+
+def test_a_measured_set_trims_the_rim_shadow_only_when_the_lamp_side_is_known():
+    ts, scans, side = _lifted_leather()
+    scan_set = ScanSet(tuple(Scan(s, ts.ppi, source=f"scan_{k}") for k, s in enumerate(scans)))
+    inc = ts.params["lamp"]["lamps"][0]["incidence_deg"]
+    known = measure_set(scan_set, options=MeasureOptions(lamp_incidence_deg=inc, lamp_side=side))
+    assert 2.0 <= known.report["registration"]["shadow_px"] <= 4.0
+    off = measure_set(scan_set, options=MeasureOptions(lamp_incidence_deg=inc, lamp_side=side, trim_rim_shadow=False))
+    assert off.report["registration"]["shadow_px"] == 0.0
+    # the trimmed placements are the better ones, and the gate reads their residual
+    assert known.report["registration"]["max_residual_px"] < off.report["registration"]["max_residual_px"]

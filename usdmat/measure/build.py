@@ -1,7 +1,8 @@
 """`measure_set`: a `ScanSet` to an `Svbsdf` whose maps are measured where the scans allow, and a record of which
 are measured, estimated (a single-scan network) or default, per map and as a per-pixel share.
 
-Order: register the turned scans into scan 0's frame; find the lamp; resample every scan into that frame; measure
+Order: find scan 0's outline and the lamp; register the turned scans into scan 0's frame (with the lamp's rim shadow
+taken out of the outlines when its side is known); resample every scan into that frame; measure
 opacity and transmittance from the backings (and take the lid's light out of the white-lid scans); solve photometric
 stereo; fill pixels it could not measure from the single-scan estimate (or, without one, scan 0 itself with a flat
 normal); fit gloss from the glints; integrate the normals into a height field.
@@ -57,6 +58,8 @@ class MeasureOptions:
         grid; default `OUTLINE_RESIDUAL_MAX`) is doubtful, and then nothing that compares the registered scans ships
         (albedo, normals, height, gloss keep the single-scan fallback); sets of `GATED_TURNS` scans or more; None:
         every placement is trusted
+    trim_rim_shadow : with the lamp's side known, take the rim shadow it casts out of the outlines that place the
+        scans (`usdmat.measure.register.trim_shadow`); False: the outlines as found
     """
 
     lamp_incidence_deg: float | None = None
@@ -69,6 +72,7 @@ class MeasureOptions:
     albedo_misfit_max: float | None = ALBEDO_MISFIT_MAX
     albedo_estimator: str = "mean"
     registration_residual_max: float | None = OUTLINE_RESIDUAL_MAX
+    trim_rim_shadow: bool = True
 
     def __post_init__(self) -> None:
         from usdmat.measure.lamp import SIDES
@@ -224,9 +228,11 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
     from usdmat.measure.backing import backlit, measure_transmittance, two_backings
     from usdmat.measure.gloss import fit_gloss
     from usdmat.measure.height import integrate_normals
-    from usdmat.measure.lamp import lamp_directions, resolve_lamp
+    from usdmat.measure.lamp import lamp_directions, resolve_lamp, shadow_direction
     from usdmat.measure.photometric import solve
-    from usdmat.measure.register import Placement, Registration, WarpedScan, register, sample_mask
+    from usdmat.measure.proxy import silhouette
+    from usdmat.measure.register import (Placement, Registration, WarpedScan, reference_outline, register,
+                                         sample_mask)
 
     opts = options or MeasureOptions()
 
@@ -239,14 +245,18 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
     shape = ref.shape
     names = [scan_set.label(i) for i in range(len(turned))]
     notify("register", 0)
+    # a single scan's outline is also what ships as opacity: found at full resolution, as before
+    outline = reference_outline(ref.image) if len(turned) > 1 else silhouette(ref.image)
+    lamp = resolve_lamp(incidence_deg=opts.lamp_incidence_deg, side=opts.lamp_side, device=ref.device,
+                        image=ref.image, outline=outline)
     if len(turned) > 1:
-        reg = register([s.image for s in turned], names=names, max_error_deg=opts.max_turn_error_deg)
+        # the rim shadow falls away from the lamp in every scan alike: taken out of the outlines that place them
+        reg = register([s.image for s in turned], names=names, max_error_deg=opts.max_turn_error_deg,
+                       shadow_away=shadow_direction(lamp) if opts.trim_rim_shadow else None, outline=outline)
     else:
-        from usdmat.measure.proxy import silhouette
-
         eye = np.array([[1.0, 0, 0], [0, 1.0, 0]])
         reg = Registration((Placement(0, eye, 0, 0.0, (0.0, 0.0), 0.0, 1.0, float("nan"), float("nan"),
-                                      "identity"),), silhouette(ref.image), tuple(shape))
+                                      "identity"),), outline, tuple(shape))
     # do no harm on registration: the measured maps compare the registered scans pixel by pixel, so a placement its
     # own evidence does not pin to about a pixel ships none of them (the single-scan fallback does). Three turns or
     # more: a half-turn pair's mean lost nothing to the placements the gate doubts on training sets (all 6 it would
@@ -256,8 +266,6 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
     gate_applies = len(turned) >= GATED_TURNS
     refused = verdict is not None and not verdict.trusted and gate_applies
     notify("register", 1)
-    lamp = resolve_lamp(incidence_deg=opts.lamp_incidence_deg, side=opts.lamp_side, device=ref.device,
-                        image=ref.image, outline=reg.outline)
     backing = None
     transmission = None
     if scan_set.black is not None:

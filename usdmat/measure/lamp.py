@@ -16,7 +16,7 @@ import numpy as np
 
 from usdmat.errors import InputError
 
-__all__ = ["DEFAULT_INCIDENCE_DEG", "Lamp", "fit_azimuth", "lamp_directions", "resolve_lamp"]
+__all__ = ["DEFAULT_INCIDENCE_DEG", "Lamp", "fit_azimuth", "lamp_directions", "resolve_lamp", "shadow_direction"]
 
 #: Incidence by sensor type when nothing better is known (the middle of the simulator's CCD and CIS ranges).
 DEFAULT_INCIDENCE_DEG = {"CCD": 45.0, "CIS": 20.0, None: 35.0}
@@ -72,6 +72,15 @@ def lamp_directions(lamp: Lamp, matrices) -> np.ndarray:
         out.append([d0[0], -d0[1], np.cos(t)])
     dirs = np.asarray(out)
     return dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+
+
+def shadow_direction(lamp: Lamp) -> tuple[float, float] | None:
+    """Where a lifted sample's rim shadow falls in the scanner's image: the unit (x right, y down) direction away
+    from the lamp, or None when the lamp's side was assumed rather than given or fitted."""
+    if lamp.azimuth_source.startswith("default"):
+        return None
+    a = np.deg2rad(lamp.azimuth_deg)
+    return float(-np.cos(a)), float(np.sin(a))
 
 
 def fit_azimuth(image: np.ndarray, outline: np.ndarray | None) -> tuple[float, float] | None:

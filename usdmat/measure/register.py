@@ -2,8 +2,10 @@
 
 Each later scan is tried at every quarter turn, mirrored and not: a rigid (Euclidean) ECC fit of the silhouettes'
 signed distance transforms on a coarse grid, scored by the correlation of high-passed log texture and its local energy
-(lighting-invariant proxies, `usdmat.measure.proxy`). The best turn is then refined by ECC on the high-passed texture
-at a finer grid, kept only when it improves the texture correlation. A scan that matches best mirrored, or matches no
+(lighting-invariant proxies, `usdmat.measure.proxy`). When the lamp's side is known, the rim shadow a lifted sample
+casts away from it (the same in every scan, so it biases every outline placement) is trimmed from the outlines and
+the outline fit redone (`trim_shadow`). The best turn is then refined by ECC on high-passed log chromaticity at a
+finer grid, kept only when it improves that correlation. A scan that matches best mirrored, or matches no
 turn at all, is an input error. Without a silhouette (a sample filling the frame) the shift comes from phase
 correlation of the texture instead of the outlines' centroids.
 """
@@ -26,8 +28,8 @@ from usdmat.measure.proxy import (
     texture_energy,
 )
 
-__all__ = ["Placement", "Registration", "WarpedScan", "register", "rescale_matrix", "sample_mask",
-           "warp_to_reference"]
+__all__ = ["Placement", "Registration", "WarpedScan", "reference_outline", "register", "rescale_matrix", "sample_mask",
+           "trim_shadow", "warp_to_reference"]
 
 COARSE_SIDE = 384
 FINE_SIDE = 1536
@@ -39,6 +41,15 @@ MIRROR_MARGIN = 0.15
 MIN_OUTLINE_IOU = 0.9
 #: Colour-texture correlation above which the colour refinement is tried.
 MIN_CHROMA_NCC = 0.1
+#: Widths (whole px on the search grid, `SHADOW_SEARCH_SIDE`) tried for the rim shadow a lifted sample casts away from the lamp, which every scan's
+#: outline takes in as sample: fixed in the scanner's frame, it biases every placement by (I - R) times the shadow.
+SHADOW_WIDTHS_PX = (1, 2, 3, 4, 5, 6, 8, 10, 12)
+#: A shadow width is kept only when the outlines' RMS residual falls by this share of the untrimmed one.
+SHADOW_MARGIN = 0.1
+#: The width search stops once the residual is this many times the best so far.
+SHADOW_PAST_MIN = 1.15
+#: The width is searched on outlines at most this many px a side (each try is a rigid fit of every later scan).
+SHADOW_SEARCH_SIDE = 768
 
 
 @dataclass(frozen=True, eq=False)
@@ -52,11 +63,12 @@ class Placement:
     quarter_turns : int in 0..3, the detected quarter-turn multiple (counterclockwise as displayed)
     angle_deg : float, the whole turn (counterclockwise as displayed), in (-180, 180]
     shift_px : (float, float), where scan 0's centre lands, minus the centre (dx, dy)
-    residual_px : float, RMS distance between the two outlines after registration (nan without outlines)
+    residual_px : float, RMS distance between the two outlines after registration (nan without outlines); the outlines
+        less the rim shadow when `Registration.shadow_px` > 0
     texture_ncc : float, correlation of the high-passed log texture after registration (-1..1)
     score : float, texture + energy correlation of the chosen turn
     runner_up : float, the best score among the other turns (how clearly the turn was found)
-    method : str, "silhouette", "silhouette+texture", "texture" or "identity"
+    method : str, "silhouette", "silhouette+colour", "texture" or "identity"
     """
 
     index: int
@@ -89,17 +101,20 @@ class Registration:
     placements : tuple of Placement, one per scan (scan 0's is the identity)
     outline : (H, W) bool or None, scan 0's filled silhouette at full resolution (None: the sample fills the frame)
     shape : (H, W), the frame of every scan
+    shadow_px : float, the width (full-resolution px) of the rim shadow taken out of every outline before the outlines
+        placed the scans (0: none was found, or the lamp's side was not known)
     """
 
     placements: tuple
     outline: np.ndarray | None
     shape: tuple
+    shadow_px: float = 0.0
 
     def to_dict(self) -> dict:
         later = [p for p in self.placements[1:] if np.isfinite(p.residual_px)]
         return {"placements": [p.to_dict() for p in self.placements],
                 "max_residual_px": round(max((p.residual_px for p in later), default=0.0), 4) if later else None,
-                "outline_found": self.outline is not None}
+                "outline_found": self.outline is not None, "shadow_px": round(float(self.shadow_px), 3)}
 
 
 def rescale_matrix(matrix: np.ndarray, scale_from: float, scale_to: float) -> np.ndarray:
@@ -491,7 +506,103 @@ def _outline_residual(ref_outline: np.ndarray, mov_outline: np.ndarray, matrix: 
     return float(np.sqrt(np.mean(dist[edge_mov] ** 2)))
 
 
-def register(images, *, names=None, max_error_deg: float = 6.0) -> Registration:
+def trim_shadow(outline: np.ndarray, away, width_px: int) -> np.ndarray:
+    """The outline less a rim shadow ``width_px`` whole pixels wide on its side ``away`` from the lamp: a pixel stays
+    where the outline continues for ``width_px`` from it in the direction ``away`` (x right, y down, unit; a lamp
+    side is an image axis), so only the edges facing away from the lamp move."""
+    width_px = int(round(width_px))
+    if width_px <= 0:
+        return outline
+    cv2 = _cv2()
+    mask = np.ascontiguousarray(outline, np.uint8)
+    h, w = mask.shape
+    out = mask.copy()
+    for t in range(1, width_px + 1):
+        # shifted(x) = mask(x + t * away)
+        m = np.array([[1, 0, away[0] * t], [0, 1, away[1] * t]], np.float32)
+        np.minimum(out, cv2.warpAffine(mask, m, (w, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+                                       borderValue=0), out=out)
+    return out > 0
+
+
+def _outline_refit(ref_outline: np.ndarray, mov_outlines, inits, quarters, max_error_deg: float) -> tuple[list, float]:
+    """Rigid ECC of each moving outline's narrow signed distance bands onto the reference's, from its ``init``;
+    (matrices, RMS of the outline residuals px; inf when one is lost). As in `_candidate`, a fit that turns further
+    from its quarter turn than a hand can lay a sample slid along a roundish outline: the shift alone is fitted."""
+    side = max(ref_outline.shape)
+    reaches = [max(2.0, reach * side) for reach in (0.03, 0.012)]
+    ref_sdts = [signed_distance(ref_outline, r) for r in reaches]
+    warps, residuals = [], []
+    for mov, init, quarter in zip(mov_outlines, inits, quarters):
+        mov_sdts = [signed_distance(mov, r) for r in reaches]
+        for translation_only in (False, True):
+            warp = np.asarray(init, np.float32)
+            for ref_sdt, mov_sdt in zip(ref_sdts, mov_sdts):
+                trial, cc = _ecc(ref_sdt, mov_sdt, warp, iterations=150, translation_only=translation_only)
+                if np.isfinite(cc):
+                    warp = trial
+            if abs((_angle(warp) - 90.0 * quarter + 180.0) % 360.0 - 180.0) <= max_error_deg + 2.0:
+                break
+        warps.append(warp)
+        residuals.append(_outline_residual(ref_outline, mov, warp))
+    rms = float(np.sqrt(np.mean(np.square(residuals)))) if all(np.isfinite(residuals)) else float("inf")
+    return warps, rms
+
+
+def _shadow_corrected(ref_outline, mov_outlines, warps, away, quarters, max_error_deg: float):
+    """Outline placements with the lamp's rim shadow taken out of every outline.
+
+    The shadow falls on the same side in every scan (the lamp is fixed in the scanner), so it is the one part of the
+    outlines that does not turn with the sample. Its width is the one (of `SHADOW_WIDTHS_PX` on outlines at most
+    `SHADOW_SEARCH_SIDE` px a side, or none) whose trimmed outlines agree best once placed; the placements are then
+    refitted on the outlines as given, the width scaled to them, and kept only when their residual is `SHADOW_MARGIN`
+    below that of the untrimmed outlines refitted alike. Returns (warps, width px, trimmed reference outline, trimmed
+    moving outlines); the warps and outlines as given, and width 0, when no trim helps."""
+    unchanged = list(warps), 0, ref_outline, list(mov_outlines)
+    scale = min(1.0, SHADOW_SEARCH_SIDE / max(ref_outline.shape))
+
+    def small(mask):
+        return mask if scale == 1.0 else resize_to(mask.astype(np.float32), scale) > 0.5
+
+    ref_s, movs_s = small(ref_outline), [small(m) for m in mov_outlines]
+    warps_s = [rescale_matrix(w, 1.0, scale).astype(np.float32) for w in warps]
+
+    def fit(ref, movs, inits, width):
+        return _outline_refit(trim_shadow(ref, away, width), [trim_shadow(m, away, width) for m in movs], inits,
+                              quarters, max_error_deg)
+
+    best_warps, best_res = fit(ref_s, movs_s, warps_s, 0)
+    untrimmed, width = best_res, 0
+    if not np.isfinite(untrimmed):
+        return unchanged
+    for trial in SHADOW_WIDTHS_PX:
+        trial_warps, res = fit(ref_s, movs_s, warps_s, trial)
+        if res < best_res:
+            best_warps, best_res, width = trial_warps, res, trial
+        elif res > SHADOW_PAST_MIN * best_res:
+            break  # past the minimum: wider trims only cut into the sample
+    if not width or best_res > (1.0 - SHADOW_MARGIN) * untrimmed:
+        return unchanged
+    if scale < 1.0:
+        width = max(1, int(round(width / scale)))
+        plain_warps, untrimmed = fit(ref_outline, mov_outlines, warps, 0)
+        best_warps, best_res = fit(ref_outline, mov_outlines,
+                                   [rescale_matrix(w, scale, 1.0).astype(np.float32) for w in best_warps], width)
+        if not best_res <= (1.0 - SHADOW_MARGIN) * untrimmed:
+            return unchanged
+    return (best_warps, width, trim_shadow(ref_outline, away, width),
+            [trim_shadow(m, away, width) for m in mov_outlines])
+
+
+def reference_outline(image: np.ndarray) -> np.ndarray | None:
+    """Scan 0's filled silhouette at full resolution (found on a copy at most 2048 px a side), or None."""
+    img = np.asarray(image, np.float32)
+    shape = img.shape[:2]
+    found = silhouette(resize_to(img, min(1.0, 2048 / max(shape))))
+    return _resize_mask(found, shape) if found is not None and found.shape != shape else found
+
+
+def register(images, *, names=None, max_error_deg: float = 6.0, shadow_away=None, outline=None) -> Registration:
     """Place every scan of a turned set in scan 0's frame.
 
     Parameters
@@ -499,6 +610,10 @@ def register(images, *, names=None, max_error_deg: float = 6.0) -> Registration:
     images : sequence of (H, W, 3) float32, linear, all the same shape; scan 0 first
     names : sequence of str or None, how errors name the scans (default "scan 1", ...)
     max_error_deg : how far from a quarter turn the sample may have been placed (searched in 1-degree steps)
+    shadow_away : (x, y) unit vector or None: the direction in the scanner's image (x right, y down) away from the lamp,
+        where a lifted sample's rim shadow falls (`usdmat.measure.lamp.shadow_direction`); with it, the outlines that place the scans
+        have that shadow taken out (`_shadow_corrected`). None: the lamp's side is not known, outlines as found
+    outline : scan 0's `reference_outline` when the caller has it already (None: found here)
 
     Returns
     -------
@@ -524,9 +639,7 @@ def register(images, *, names=None, max_error_deg: float = 6.0) -> Registration:
     side = max(shape)
     coarse = min(1.0, COARSE_SIDE / side)
     fine = min(1.0, FINE_SIDE / side)
-    outline_full = silhouette(resize_to(images[0], min(1.0, 2048 / side)))
-    if outline_full is not None and outline_full.shape != shape:
-        outline_full = _resize_mask(outline_full, shape)
+    outline_full = reference_outline(images[0]) if outline is None else outline
     ref_c = _level(images[0], coarse)
     ref_f = ref_c if fine == coarse else _level(images[0], fine)
     placements = [Placement(0, np.array([[1.0, 0, 0], [0, 1.0, 0]]), 0, 0.0, (0.0, 0.0), 0.0, 1.0, float("nan"),
@@ -570,16 +683,24 @@ def register(images, *, names=None, max_error_deg: float = 6.0) -> Registration:
         raise InputError(f"{which} look mirrored relative to {names[0]} (match {score_f:.2f} flipped, "
                          f"{score_s:.2f} as laid): scan every turn face down on the glass, and do not flip scans in "
                          "software")
+    fine_levels, fine_warps = [], []
     for k, (mov_c, q) in enumerate(zip(levels, straight), start=1):
         score, warp_c, _ = table[k - 1][0][q]
-        others = [table[k - 1][0][j][0] for j in range(4) if j != q]
-        runner = max(others)
         if not np.isfinite(score) or score < MIN_SCORE:
             raise InputError(f"{names[k]} does not match {names[0]} at any quarter turn (match score {score:.2f}): "
                              "is it the same sample?")
+        fine_levels.append(mov_c if fine == coarse else _level(images[k], fine))
+        fine_warps.append(rescale_matrix(warp_c, coarse, fine).astype(np.float32))
+    shadow = 0.0
+    ref_outline = ref_f.outline
+    mov_outlines = [lv.outline for lv in fine_levels]
+    if shadow_away is not None and ref_outline is not None and all(m is not None for m in mov_outlines):
+        fine_warps, shadow, ref_outline, mov_outlines = _shadow_corrected(ref_outline, mov_outlines, fine_warps,
+                                                                          shadow_away, straight, max_error_deg)
+    for k, (mov_f, warp_f, q) in enumerate(zip(fine_levels, fine_warps, straight), start=1):
+        score = table[k - 1][0][q][0]
+        runner = max(table[k - 1][0][j][0] for j in range(4) if j != q)
         method = "silhouette" if ref_c.outline is not None else "texture"
-        warp_f = rescale_matrix(warp_c, coarse, fine).astype(np.float32)
-        mov_f = mov_c if fine == coarse else _level(images[k], fine)
         base = _score(ref_f, mov_f, warp_f)[1]
         region = None
         if ref_f.outline is not None:
@@ -605,15 +726,15 @@ def register(images, *, names=None, max_error_deg: float = 6.0) -> Registration:
                 method = "silhouette+colour"
         full = rescale_matrix(warp_f, fine, 1.0)
         residual = float("nan")
-        if ref_f.outline is not None and mov_f.outline is not None:
-            residual = _outline_residual(ref_f.outline, mov_f.outline, warp_f) / fine
+        if ref_outline is not None and mov_outlines[k - 1] is not None:
+            residual = _outline_residual(ref_outline, mov_outlines[k - 1], warp_f) / fine
         angle = _angle(full)
         h, w = shape
         centre = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
         moved = full[:, :2] @ centre + full[:, 2] - centre
         placements.append(Placement(k, full, int(q), angle, (float(moved[0]), float(moved[1])), residual, base,
                                     float(score), float(runner), method))
-    return Registration(tuple(placements), outline_full, tuple(shape))
+    return Registration(tuple(placements), outline_full, tuple(shape), shadow / fine)
 
 
 def sample_mask(image: np.ndarray) -> np.ndarray | None:

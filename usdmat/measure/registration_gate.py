@@ -12,7 +12,9 @@ There is no truth at run time, so the judgement rests on what registration itsel
   well as the two outlines agree. Two binary outlines of one shape, registered exactly, still miss each other by
   their pixelation: 0.37-0.65 px RMS on the registration grid over the well-registered outline-only placements of the
   training sets. An RMS residual above `OUTLINE_RESIDUAL_MAX` means the outlines differ in shape (a rim shadow or
-  lift on one side, a roundish outline the fit slid along), so they no longer fix the placement to a pixel: doubtful;
+  lift on one side, a roundish outline the fit slid along), so they no longer fix the placement to a pixel: doubtful.
+  When registration took the lamp's rim shadow out of the outlines (`Registration.shadow_px` > 0), the residual is
+  that of the trimmed outlines, which the placements were fitted to;
 - a sample that fills the frame (``method`` "texture": no outline) has no outline to check: not judged.
 
 `usdmat.measure.build` applies the verdict to sets of three turns or more (`GATED_TURNS`) and records it for a
