@@ -122,7 +122,8 @@ def add_measure_arguments(parser) -> None:
                              "profile's sensor type)")
     parser.add_argument("--lamp-side", choices=("top", "bottom", "left", "right"),
                         help="measured sets: which side of the first scan the lamp lights it from (default: from "
-                             "the sample's rim shadow)")
+                             "the sample's rim shadow, which is rarely found; measured normals and the rim-shadow "
+                             "trim of registration need the side)")
 
 
 def measure_options_from_args(args: argparse.Namespace):
