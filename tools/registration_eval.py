@@ -26,6 +26,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a check
 
 #: Training ranges: first seed, count, families (None: the procedural families).
 DEFAULT_RANGES = ("970000:30", "971000:30", "972000:40:leather,satin,vinyl", "973000:20:knit,felt")
+#: Outline residual thresholds (px on the registration grid) the gate-off run scores.
+GATE_THRESHOLDS = (0.5, 0.6, 0.65, 0.7, 0.8, 0.9, 1.0, 1.2)
 SIDES = {("y", 1): "top", ("y", -1): "bottom", ("x", 1): "right", ("x", -1): "left"}
 
 
@@ -40,7 +42,7 @@ def _worst_error(placements, ts, mask) -> float:
                for p, m in zip(placements[1:], ts.matrices[1:]))
 
 
-def score_set(seed: int, families, *, trim: bool, lamp_found: bool = False, size: int = 256) -> dict:
+def score_set(seed: int, families, *, trim: bool, lamp_found: bool = False, gate: bool = True, size: int = 256) -> dict:
     from usdmat.capture.scan import Scan
     from usdmat.color import srgb_to_linear
     from usdmat.errors import UsdmatError
@@ -52,21 +54,24 @@ def score_set(seed: int, families, *, trim: bool, lamp_found: bool = False, size
     lamp = ts.params["lamp"]["lamps"][0]
     row = {"seed": seed, "family": ts.params["family"], "incidence_deg": round(lamp["incidence_deg"], 1)}
     side = SIDES[(lamp["axis"], lamp["side"])]
-    options = MeasureOptions(trim_rim_shadow=trim) if lamp_found else \
-        MeasureOptions(lamp_incidence_deg=lamp["incidence_deg"], lamp_side=side, trim_rim_shadow=trim)
+    given = {} if lamp_found else {"lamp_incidence_deg": lamp["incidence_deg"], "lamp_side": side}
+    options = MeasureOptions(trim_rim_shadow=trim, **given, **({} if gate else {"registration_residual_max": None}))
     try:
         m = measure_set(ScanSet(scans), options=options)
     except UsdmatError as exc:
         return {**row, "error": str(exc)[:120], "gain": 0.0}
     mask = ts.truth.opacity
     scan0 = np.clip(scans[0].image, 0, 1)
-    gate = m.report.get("registration_gate") or {}
+    verdict = m.report.get("registration_gate") or {}
+    # what the gate reads: the largest outline residual of a placement no colour texture refined (inf: lost)
+    outline_only = [e["residual_grid_px"] for e in verdict.get("evidence", []) if e["method"] == "silhouette"]
     found = m.report["lamp"]
     row.update(lamp_source=found["azimuth_source"],
                lamp_side_ok=found["azimuth_deg"] == {"right": 0, "top": 90, "left": 180, "bottom": 270}[side])
     return {**row, "gain": round(_psnr(ts.truth.albedo, m.svbsdf.albedo, mask) - _psnr(ts.truth.albedo, scan0, mask), 3),
             "error_px": round(_worst_error(m.report["registration"]["placements"], ts, mask), 3),
-            "trusted": gate.get("trusted"), "shadow_px": m.report["registration"].get("shadow_px")}
+            "trusted": verdict.get("trusted"), "shadow_px": m.report["registration"].get("shadow_px"),
+            "outline_residual_px": max((float("inf") if r is None else r for r in outline_only), default=0.0)}
 
 
 def summary(rows) -> str:
@@ -90,6 +95,8 @@ def main(argv=None) -> int:
     parser.add_argument("--no-trim", action="store_true", help="outlines as found (MeasureOptions.trim_rim_shadow off)")
     parser.add_argument("--lamp-found", action="store_true",
                         help="give the lamp's incidence and side only as usdmat finds them (sensor default, rim shadow)")
+    parser.add_argument("--gate-off", action="store_true",
+                        help="registration gate off (every placement trusted), to choose its threshold")
     parser.add_argument("--out", type=Path, help="write one JSON row per set here")
     args = parser.parse_args(argv)
     rows = []
@@ -98,13 +105,21 @@ def main(argv=None) -> int:
         first, count, *fam = spec.split(":")
         families = fam[0].split(",") if fam else None
         for seed in range(int(first), int(first) + int(count)):
-            row = score_set(seed, families, trim=not args.no_trim, lamp_found=args.lamp_found)
+            row = score_set(seed, families, trim=not args.no_trim, lamp_found=args.lamp_found, gate=not args.gate_off)
             rows.append(row)
             if out:
                 out.write(json.dumps(row) + "\n")
                 out.flush()
     lamp = "lamp found by usdmat, " if args.lamp_found else "lamp given, "
-    print(lamp + ("outlines as found: " if args.no_trim else "rim shadow trimmed: ") + summary(rows))
+    print(lamp + ("outlines as found" if args.no_trim else "rim shadow trimmed") + (", gate off: " if args.gate_off
+                                                                                   else ": ") + summary(rows))
+    if args.gate_off:
+        for threshold in GATE_THRESHOLDS:
+            gains = np.array([r["gain"] if r.get("outline_residual_px", 0.0) <= threshold else 0.0 for r in rows])
+            refused = [r for r in rows if r.get("outline_residual_px", 0.0) > threshold]
+            print(f"  gate at {threshold:g} px: refuses {len(refused)} ({sum(r['error_px'] < 1 for r in refused)} "
+                  f"under 1 px); albedo gain {gains.mean():+.3f} dB mean, {int((gains < -0.05).sum())} losers, "
+                  f"worst {gains.min():+.2f} dB")
     return 0
 
 
