@@ -273,3 +273,20 @@ def test_convert_never_imports_torch(models, tmp_path):
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip().splitlines()[-1] == "False"
+
+
+def test_the_summary_words_a_measured_sets_lamp_and_placements():
+    from usdmat.commands.convert import _lamp_line, _registration_line
+
+    lamp = {"incidence_deg": 20.0, "azimuth_deg": 270.0, "incidence_source": "profile", "azimuth_source": "option"}
+    assert _lamp_line(lamp) == "20° from the glass normal, profile; side bottom, option"
+    assumed = {**lamp, "azimuth_deg": 90.0, "azimuth_source": "default (no rim shadow found: lamp assumed at the top)"}
+    assert _lamp_line(assumed).endswith("side top, default (no rim shadow found: lamp assumed at the top); "
+                                        "give --lamp-side to measure the normals")
+    registration = {"placements": [{}, {}], "max_residual_px": 0.4321, "shadow_px": 3.0}
+    assert _registration_line(registration, {"applied": True, "trusted": True}) == (
+        "1 later scan placed, outlines within 0.43 px RMS, rim shadow of 3 px trimmed")
+    assert _registration_line(registration, {"applied": True, "trusted": False}).endswith(
+        "; doubtful: nothing measured from the turns (report.json says why)")
+    # a half-turn pair's verdict is recorded, not applied
+    assert "doubtful" not in _registration_line(registration, {"applied": False, "trusted": False})

@@ -138,6 +138,28 @@ def test_turned_set_converts_to_an_asset_that_passes_check(turned_folder, tmp_pa
     assert cli.main(["check", str(out / "swatch" / "swatch.usda")]) == 0
 
 
+def test_the_summary_names_the_lamp_and_the_placements(turned_folder, tmp_path, capsys):
+    scans = [str(turned_folder / f"scan_{i}.tif") for i in range(4)]
+    lamp = json.loads((turned_folder / "params.json").read_text())["lamp"]["lamps"][0]
+    side = {("y", 1): "top", ("y", -1): "bottom", ("x", 1): "right", ("x", -1): "left"}[(lamp["axis"], lamp["side"])]
+    runs = {}
+    for name, flags in (("given", ["--lamp-side", side]), ("assumed", [])):
+        capsys.readouterr()
+        assert cli.main(["convert", *scans, "-o", str(tmp_path / name), "--name", name, "--no-preview",
+                         *flags]) == 0
+        out = " ".join(capsys.readouterr().out.split())  # rich wraps the table to the terminal
+        runs[name] = (out, json.loads((tmp_path / name / name / "report.json").read_text())["extra"])
+    out, extra = runs["given"]
+    assert f"side {side}, option" in out and "--lamp-side" not in out
+    assert "3 later scans placed, outlines within" in out
+    assert extra["maps"]["normal"]["source"] == "measured"
+    # this twill casts no rim shadow to find the side from: assumed, and the summary says what would measure normals
+    out, extra = runs["assumed"]
+    assert extra["measure"]["lamp"]["azimuth_source"].startswith("default")
+    assert "give --lamp-side to measure the normals" in out
+    assert extra["maps"]["normal"]["source"] != "measured"
+
+
 def test_missing_or_mismatched_files_fail_before_any_work(turned_folder, tmp_path, capsys):
     out = tmp_path / "out"
     s0 = str(turned_folder / "scan_0.tif")

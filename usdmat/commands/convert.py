@@ -107,6 +107,34 @@ def _map_sources(maps: dict, delight: dict) -> str:
     return "; ".join(groups)
 
 
+_SIDE_NAMES = {0.0: "right", 90.0: "top", 180.0: "left", 270.0: "bottom"}
+
+
+def _lamp_line(lamp: dict) -> str:
+    """A measured set's lamp and where each part of it came from; an assumed side says what would measure normals."""
+    azimuth = float(lamp["azimuth_deg"])
+    side = _SIDE_NAMES.get(azimuth, f"{azimuth:g}°")
+    line = (f"{lamp['incidence_deg']:g}° from the glass normal, {lamp['incidence_source']}; side {side}, "
+            f"{lamp['azimuth_source']}")
+    if str(lamp["azimuth_source"]).startswith("default"):
+        line += "; give --lamp-side to measure the normals"
+    return line
+
+
+def _registration_line(registration: dict, gate: dict | None) -> str:
+    """How a measured set's later scans were placed, and whether the placements were trusted."""
+    later = len(registration.get("placements", [])) - 1
+    parts = [f"{later} later scan{'s' if later != 1 else ''} placed"]
+    if registration.get("max_residual_px") is not None:
+        parts.append(f"outlines within {registration['max_residual_px']:.2f} px RMS")
+    if registration.get("shadow_px"):
+        parts.append(f"rim shadow of {registration['shadow_px']:g} px trimmed")
+    line = ", ".join(parts)
+    if gate and gate.get("applied") and not gate.get("trusted"):
+        line += "; doubtful: nothing measured from the turns (report.json says why)"
+    return line
+
+
 def _summary(console, report) -> None:
     from rich.markup import escape
     from rich.table import Table
@@ -134,6 +162,12 @@ def _summary(console, report) -> None:
     maps = extra.get("maps") or {}
     if maps:
         table.add_row("maps", escape(_map_sources(maps, extra.get("delight") or {})))
+    measure = extra.get("measure") or {}
+    if measure.get("lamp"):
+        table.add_row("lamp", escape(_lamp_line(measure["lamp"])))
+    if len((measure.get("registration") or {}).get("placements", [])) > 1:
+        table.add_row("registration", escape(_registration_line(measure["registration"],
+                                                                measure.get("registration_gate"))))
     timings = extra.get("timings", {})
     stage_times = [f"{k} {_seconds(timings[k]).strip()}" for k in ("read", "delight", "svbsdf", "export")
                    if k in timings]
