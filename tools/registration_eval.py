@@ -68,7 +68,8 @@ def score_set(seed: int, families, *, trim: bool, lamp_found: bool = False, gate
     found = m.report["lamp"]
     row.update(lamp_source=found["azimuth_source"],
                lamp_side_ok=found["azimuth_deg"] == {"right": 0, "top": 90, "left": 180, "bottom": 270}[side])
-    return {**row, "gain": round(_psnr(ts.truth.albedo, m.svbsdf.albedo, mask) - _psnr(ts.truth.albedo, scan0, mask), 3),
+    gain = _psnr(ts.truth.albedo, m.svbsdf.albedo, mask) - _psnr(ts.truth.albedo, scan0, mask)
+    return {**row, "gain": round(gain, 3),
             "error_px": round(_worst_error(m.report["registration"]["placements"], ts, mask), 3),
             "trusted": verdict.get("trusted"), "shadow_px": m.report["registration"].get("shadow_px"),
             "outline_residual_px": max((float("inf") if r is None else r for r in outline_only), default=0.0)}
@@ -94,7 +95,8 @@ def main(argv=None) -> int:
                         help="FIRST:COUNT[:FAMILY,...] seed ranges (default: the training ranges)")
     parser.add_argument("--no-trim", action="store_true", help="outlines as found (MeasureOptions.trim_rim_shadow off)")
     parser.add_argument("--lamp-found", action="store_true",
-                        help="give the lamp's incidence and side only as usdmat finds them (sensor default, rim shadow)")
+                        help="give the lamp's incidence and side only as usdmat finds them (sensor default, "
+                             "rim shadow)")
     parser.add_argument("--gate-off", action="store_true",
                         help="registration gate off (every placement trusted), to choose its threshold")
     parser.add_argument("--out", type=Path, help="write one JSON row per set here")

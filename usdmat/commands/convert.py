@@ -107,13 +107,12 @@ def _map_sources(maps: dict, delight: dict) -> str:
     return "; ".join(groups)
 
 
-_SIDE_NAMES = {0.0: "right", 90.0: "top", 180.0: "left", 270.0: "bottom"}
-
-
 def _lamp_line(lamp: dict) -> str:
     """A measured set's lamp and where each part of it came from; an assumed side says what would measure normals."""
+    from usdmat.measure.lamp import SIDES
+
     azimuth = float(lamp["azimuth_deg"])
-    side = _SIDE_NAMES.get(azimuth, f"{azimuth:g}°")
+    side = {deg: name for name, deg in SIDES.items()}.get(azimuth, f"{azimuth:g}°")
     line = (f"{lamp['incidence_deg']:g}° from the glass normal, {lamp['incidence_source']}; side {side}, "
             f"{lamp['azimuth_source']}")
     if str(lamp["azimuth_source"]).startswith("default"):

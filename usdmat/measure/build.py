@@ -231,8 +231,14 @@ def measure_set(scan_set, *, options: MeasureOptions | None = None, estimate=Non
     from usdmat.measure.lamp import lamp_directions, resolve_lamp, shadow_direction
     from usdmat.measure.photometric import solve
     from usdmat.measure.proxy import silhouette
-    from usdmat.measure.register import (Placement, Registration, WarpedScan, reference_outline, register,
-                                         sample_mask)
+    from usdmat.measure.register import (
+        Placement,
+        Registration,
+        WarpedScan,
+        reference_outline,
+        register,
+        sample_mask,
+    )
 
     opts = options or MeasureOptions()
 

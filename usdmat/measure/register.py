@@ -41,8 +41,9 @@ MIRROR_MARGIN = 0.15
 MIN_OUTLINE_IOU = 0.9
 #: Colour-texture correlation above which the colour refinement is tried.
 MIN_CHROMA_NCC = 0.1
-#: Widths (whole px on the search grid, `SHADOW_SEARCH_SIDE`) tried for the rim shadow a lifted sample casts away from the lamp, which every scan's
-#: outline takes in as sample: fixed in the scanner's frame, it biases every placement by (I - R) times the shadow.
+#: Widths (whole px on the search grid, `SHADOW_SEARCH_SIDE`) tried for the rim shadow a lifted sample casts away
+#: from the lamp, which every scan's outline takes in as sample: fixed in the scanner's frame, it biases every
+#: placement by (I - R) times the shadow.
 SHADOW_WIDTHS_PX = (1, 2, 3, 4, 5, 6, 8, 10, 12)
 #: A shadow width is kept only when the outlines' RMS residual falls by this share of the untrimmed one.
 SHADOW_MARGIN = 0.1
@@ -453,6 +454,21 @@ def _phase_shift(ref: np.ndarray, mov: np.ndarray) -> tuple[float, float]:
     return dx, dy
 
 
+def _fit_outline_bands(ref_sdts, mov_sdts, init: np.ndarray, quarter: int, max_error_deg: float):
+    """Rigid ECC over pairs of outline signed-distance bands, widest first, from ``init``; (matrix, correlation).
+
+    A roundish outline barely constrains the turn: if the fit wandered further from the quarter turn than a hand lays
+    a sample, the quarter turn is kept and the shift alone fitted (the colour refinement can still correct the
+    angle)."""
+    for translation_only in (False, True):
+        warp, cc = init, float("nan")
+        for ref_sdt, mov_sdt in zip(ref_sdts, mov_sdts):
+            warp, cc = _ecc(ref_sdt, mov_sdt, warp, iterations=150, translation_only=translation_only)
+        if abs((_angle(warp) - 90.0 * quarter + 180.0) % 360.0 - 180.0) <= max_error_deg + 2.0:
+            break
+    return warp, cc
+
+
 def _candidate(ref: _Level, mov: _Level, quarter: int, max_error_deg: float) -> tuple[np.ndarray, float]:
     """Coarse placement at ``quarter`` turns: phase correlation of the high-passed texture over a grid of residual
     angles (the strongest peak wins), then rigid ECC on the texture. Returns (matrix, phase-correlation peak)."""
@@ -462,17 +478,9 @@ def _candidate(ref: _Level, mov: _Level, quarter: int, max_error_deg: float) -> 
     if ref.outline is not None and mov.outline is not None:
         # coarse to fine on the outlines' distance transforms: a wide band to converge, a narrow one for precision
         init = _rigid(90.0 * quarter, _centroid(ref.outline), _centroid(mov.outline))
-        for translation_only in (False, True):
-            warp, cc = init, float("nan")
-            for reach in (0.1, 0.03, 0.012):
-                r = max(2.0, reach * max(h, w))
-                warp, cc = _ecc(ref.sdt(r), mov.sdt(r), warp,
-                                iterations=150, translation_only=translation_only)
-            # a roundish outline barely constrains the turn: if the fit wandered off, keep the quarter turn and fit
-            # the shift alone (the colour refinement can still correct the angle)
-            if abs((_angle(warp) - 90.0 * quarter + 180.0) % 360.0 - 180.0) <= max_error_deg + 2.0:
-                break
-        return warp, cc
+        reaches = [max(2.0, reach * max(h, w)) for reach in (0.1, 0.03, 0.012)]
+        return _fit_outline_bands([ref.sdt(r) for r in reaches], [mov.sdt(r) for r in reaches], init, quarter,
+                                  max_error_deg)
     window = cv2.createHanningWindow((w, h), cv2.CV_32F)
     best = None
     steps = max(1, int(np.ceil(max_error_deg / 1.0)))
@@ -506,18 +514,18 @@ def _outline_residual(ref_outline: np.ndarray, mov_outline: np.ndarray, matrix: 
     return float(np.sqrt(np.mean(dist[edge_mov] ** 2)))
 
 
-def trim_shadow(outline: np.ndarray, away, width_px: int) -> np.ndarray:
-    """The outline less a rim shadow ``width_px`` whole pixels wide on its side ``away`` from the lamp: a pixel stays
-    where the outline continues for ``width_px`` from it in the direction ``away`` (x right, y down, unit; a lamp
-    side is an image axis), so only the edges facing away from the lamp move."""
-    width_px = int(round(width_px))
-    if width_px <= 0:
+def trim_shadow(outline: np.ndarray, away, width_px: float) -> np.ndarray:
+    """The outline less a rim shadow ``width_px`` (rounded to whole pixels) wide on its side ``away`` from the lamp: a
+    pixel stays where the outline continues for that many pixels from it in the direction ``away`` (x right, y down,
+    unit; a lamp side is an image axis), so only the edges facing away from the lamp move."""
+    steps = round(width_px)
+    if steps <= 0:
         return outline
     cv2 = _cv2()
     mask = np.ascontiguousarray(outline, np.uint8)
     h, w = mask.shape
     out = mask.copy()
-    for t in range(1, width_px + 1):
+    for t in range(1, steps + 1):
         # shifted(x) = mask(x + t * away)
         m = np.array([[1, 0, away[0] * t], [0, 1, away[1] * t]], np.float32)
         np.minimum(out, cv2.warpAffine(mask, m, (w, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
@@ -526,23 +534,15 @@ def trim_shadow(outline: np.ndarray, away, width_px: int) -> np.ndarray:
 
 
 def _outline_refit(ref_outline: np.ndarray, mov_outlines, inits, quarters, max_error_deg: float) -> tuple[list, float]:
-    """Rigid ECC of each moving outline's narrow signed distance bands onto the reference's, from its ``init``;
-    (matrices, RMS of the outline residuals px; inf when one is lost). As in `_candidate`, a fit that turns further
-    from its quarter turn than a hand can lay a sample slid along a roundish outline: the shift alone is fitted."""
+    """Each moving outline refitted onto the reference from its ``init`` on their narrow signed distance bands
+    (`_fit_outline_bands`); (matrices, RMS of the outline residuals px; inf when one is lost)."""
     side = max(ref_outline.shape)
     reaches = [max(2.0, reach * side) for reach in (0.03, 0.012)]
     ref_sdts = [signed_distance(ref_outline, r) for r in reaches]
     warps, residuals = [], []
     for mov, init, quarter in zip(mov_outlines, inits, quarters):
-        mov_sdts = [signed_distance(mov, r) for r in reaches]
-        for translation_only in (False, True):
-            warp = np.asarray(init, np.float32)
-            for ref_sdt, mov_sdt in zip(ref_sdts, mov_sdts):
-                trial, cc = _ecc(ref_sdt, mov_sdt, warp, iterations=150, translation_only=translation_only)
-                if np.isfinite(cc):
-                    warp = trial
-            if abs((_angle(warp) - 90.0 * quarter + 180.0) % 360.0 - 180.0) <= max_error_deg + 2.0:
-                break
+        warp, _ = _fit_outline_bands(ref_sdts, [signed_distance(mov, r) for r in reaches],
+                                     np.asarray(init, np.float32), quarter, max_error_deg)
         warps.append(warp)
         residuals.append(_outline_residual(ref_outline, mov, warp))
     rms = float(np.sqrt(np.mean(np.square(residuals)))) if all(np.isfinite(residuals)) else float("inf")
@@ -584,8 +584,8 @@ def _shadow_corrected(ref_outline, mov_outlines, warps, away, quarters, max_erro
     if not width or best_res > (1.0 - SHADOW_MARGIN) * untrimmed:
         return unchanged
     if scale < 1.0:
-        width = max(1, int(round(width / scale)))
-        plain_warps, untrimmed = fit(ref_outline, mov_outlines, warps, 0)
+        width = max(1, round(width / scale))
+        _, untrimmed = fit(ref_outline, mov_outlines, warps, 0)
         best_warps, best_res = fit(ref_outline, mov_outlines,
                                    [rescale_matrix(w, scale, 1.0).astype(np.float32) for w in best_warps], width)
         if not best_res <= (1.0 - SHADOW_MARGIN) * untrimmed:
@@ -610,9 +610,10 @@ def register(images, *, names=None, max_error_deg: float = 6.0, shadow_away=None
     images : sequence of (H, W, 3) float32, linear, all the same shape; scan 0 first
     names : sequence of str or None, how errors name the scans (default "scan 1", ...)
     max_error_deg : how far from a quarter turn the sample may have been placed (searched in 1-degree steps)
-    shadow_away : (x, y) unit vector or None: the direction in the scanner's image (x right, y down) away from the lamp,
-        where a lifted sample's rim shadow falls (`usdmat.measure.lamp.shadow_direction`); with it, the outlines that place the scans
-        have that shadow taken out (`_shadow_corrected`). None: the lamp's side is not known, outlines as found
+    shadow_away : (x, y) unit vector or None: the direction in the scanner's image (x right, y down) away from the
+        lamp, where a lifted sample's rim shadow falls (`usdmat.measure.lamp.shadow_direction`); with it, the outlines
+        that place the scans have that shadow taken out (`_shadow_corrected`). None: the lamp's side is not known,
+        outlines as found
     outline : scan 0's `reference_outline` when the caller has it already (None: found here)
 
     Returns
