@@ -55,3 +55,15 @@ def test_loo_r2_finds_a_dependence_and_not_noise():
     assert tool.loo_r2(rows) > 0.9
     noise = [{"features": list(f), "level": float(np.exp(rng.normal(0, 0.3)))} for f in feats]
     assert tool.loo_r2(noise) < 0.2
+
+
+def test_score_set_rebuilds_the_shipped_estimate_from_its_own_warps():
+    """The candidates start from the same registered scans and the tilt factor the measurement applied: at the pixels
+    the misfit gate passed, the mean times that factor is the shipped albedo (a 96 px corduroy, four turns)."""
+    tool = load_tool()
+    row = tool.score_set(976006, 96)
+    assert "refused" not in row
+    assert row["measured_share"] > 0.9  # |shipped - mean × factor| < 1e-3 there
+    assert abs(row["level_measured"] - row["level"]) < 0.1
+    assert row["gain"]["shipped"] > 0 and row["gain"]["shipped"] > row["gain"]["mean, no tilt factor"]
+    assert len(row["features"]) == len(tool.FEATURES)

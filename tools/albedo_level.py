@@ -42,7 +42,7 @@ LUMA = np.array([0.2126, 0.7152, 0.0722], np.float32)
 #: times) what the other three predict for it (opposite quarter turns sum alike on a Lambertian pixel).
 PAIR_RULES = (("shadows dropped (0.5)", 0.5, 0.0), ("shadows dropped (0.85)", 0.85, 0.0),
               ("glints dropped (0.7)", 0.0, 0.7), ("glints dropped (0.85)", 0.0, 0.85),
-              ("both dropped (0.7)", 0.7, 0.7))
+              ("shadows and glints dropped (0.7)", 0.7, 0.7))
 #: Incidences from which the tilt factor is applied (below: the plain mean), and the smoothing of the scan-0 ratio.
 FACTOR_FROM_DEG = (20, 25, 30)
 RATIO_SIGMAS = (0.7, 1.5, 3.0)
@@ -93,7 +93,9 @@ def score_set(seed: int, size: int = 256) -> dict:
     from usdmat.capture.scan import Scan
     from usdmat.color import srgb_to_linear
     from usdmat.errors import UsdmatError
-    from usdmat.measure import MeasureOptions, ScanSet, measure_set
+    from usdmat.measure import MeasureOptions, ScanSet, build, measure_set
+    from usdmat.measure.build import PAIR_SATURATION
+    from usdmat.measure.photometric import tilt_factor as photometric_tilt_factor
     from usdmat.measure.register import WarpedScan, sample_mask
     from usdmat.synth.turned import render_turned_set
 
@@ -102,10 +104,19 @@ def score_set(seed: int, size: int = 256) -> dict:
     lamp = ts.params["lamp"]["lamps"][0]
     row = {"seed": seed, "family": ts.params["family"], "incidence_deg": float(lamp["incidence_deg"])}
     options = MeasureOptions(lamp_incidence_deg=lamp["incidence_deg"], lamp_side=SIDES[(lamp["axis"], lamp["side"])])
+    applied = {}
+
+    def recording(*args, **kwargs):  # the tilt factor the measurement applies, kept for the candidates below
+        applied["factor"] = photometric_tilt_factor(*args, **kwargs)
+        return applied["factor"]
+
+    build.tilt_factor = recording
     try:
         m = measure_set(ScanSet(scans), options=options)
     except UsdmatError as exc:
         return {**row, "refused": type(exc).__name__}
+    finally:
+        build.tilt_factor = photometric_tilt_factor
     rep = m.report
     if (rep.get("registration_gate") or {}).get("trusted") is False:
         return {**row, "refused": "registration gate"}
@@ -116,28 +127,33 @@ def score_set(seed: int, size: int = 256) -> dict:
               for s, p in zip(scans, rep["registration"]["placements"])]
     images = np.stack([w[0:shape[0]] for w in warped])
     valid = np.stack([w.valid[0:shape[0]] for w in warped])
-    ok = truth.opacity & (ts.coverage >= 0.999) & valid.all(0) & (images.max(-1) < 0.98).all(0)
-    if ok.sum() < 100:
+    ok = truth.opacity & (ts.coverage >= 0.999) & valid.all(0) & (images.max(-1) < PAIR_SATURATION).all(0)
+    if ok.sum() < 100 or "factor" not in applied:
         return {**row, "refused": "too few whole pixels"}
     t, est, s0 = truth.albedo[ok], m.svbsdf.albedo[ok], np.clip(scans[0].image[ok], 0, 1)
     y = images[:, ok]
     mean = y.mean(0)
+    # the tilt factor the measurement applied; where the misfit gate gave the pixel the fallback, the shipped value
+    # is scan 0 (no networks here) and the candidates still get the factor
+    factor = applied["factor"][ok][:, None]
+    measured = np.abs(est - mean * factor).max(-1) < 1e-3
     lum_t = float((t @ LUMA).mean())
     row.update(level=lum_t / float((est @ LUMA).mean()), level_scan=lum_t / float((s0 @ LUMA).mean()),
-               level_effective=lum_t / float((ts.albedo_effective[ok] @ LUMA).mean()))
+               level_effective=lum_t / float((ts.albedo_effective[ok] @ LUMA).mean()),
+               level_measured=float((t[measured] @ LUMA).mean() / max(float((est[measured] @ LUMA).mean()), 1e-6))
+               if measured.any() else float("nan"), measured_share=float(measured.mean()))
     scan_psnr = _psnr(t, s0)
-    # the tilt factor the shipped estimate applied (1 where the pixel took the fallback)
-    factor = np.clip((est @ LUMA) / np.maximum(mean @ LUMA, 1e-6), 1.0, 1.5)[:, None]
+    row.update(psnr_scan=scan_psnr, psnr_shipped=_psnr(t, est))
     sorted_y = np.take_along_axis(y, np.argsort(y @ LUMA, 0)[..., None], 0)
-    candidates = {"shipped": est, "mean": mean * factor, "brightest three": sorted_y[1:].mean(0) * factor,
-                  "middle two": sorted_y[1:3].mean(0) * factor}
+    candidates = {"shipped": est, "mean × tilt factor, no gate": mean * factor, "mean, no tilt factor": mean,
+                  "brightest three": sorted_y[1:].mean(0) * factor, "middle two": sorted_y[1:3].mean(0) * factor}
     for name, shadow, glint in PAIR_RULES:
         candidates[name] = drop_by_pairs(y, shadow, glint) * factor
     for degrees in FACTOR_FROM_DEG:
         candidates[f"tilt factor only from {degrees}°"] = mean * factor if lamp["incidence_deg"] >= degrees else mean
     for sigma in RATIO_SIGMAS:
         candidates[f"scan 0 × smoothed ratio ({sigma} px)"] = smoothed_ratio(scans[0].image, m.svbsdf.albedo,
-                                                                            truth.opacity, sigma)[ok]
+                                                                            m.svbsdf.opacity, sigma)[ok]
     row["gain"] = {k: _psnr(t, np.clip(v, 0, 1)) - scan_psnr for k, v in candidates.items()}
     lum = y @ LUMA
     lum_mean = np.maximum(lum.mean(0), 1e-4)
@@ -167,7 +183,8 @@ def loo_r2(rows) -> float:
 
 
 def ablate(seed: int, size: int = 256) -> dict:
-    """Scan 0's level (truth over scan, mean luminance over the whole pixels) as rendered and with each effect off."""
+    """Scan 0's level (truth over scan, mean luminance over the pixels wholly inside the sample, scan 0 unclipped and
+    no test of the other scans: not the mask of the level table) as rendered and with each effect off."""
     from usdmat.color import srgb_to_linear
     from usdmat.synth.turned import Effects, render_turned_set
 
@@ -190,12 +207,21 @@ def _print_split(title, rows):
     for name in names:
         g = np.array([r["gain"][name] for r in rows])
         print(f"| {name} | {g.mean():+.2f} | {int((g < -0.5).sum())} | {g.min():+.2f} |")
-    print("\n| family | n | level: measured | scan 0 | effective albedo |")
-    print("|---|---|---|---|---|")
+    print("\n| family | n | level: shipped albedo | where measured (share) | scan 0 | effective albedo |")
+    print("|---|---|---|---|---|---|")
     for fam in sorted({r["family"] for r in rows}) + ["all"]:
         sel = rows if fam == "all" else [r for r in rows if r["family"] == fam]
-        med = [float(np.median([r[k] for r in sel])) for k in ("level", "level_scan", "level_effective")]
-        print(f"| {fam} | {len(sel)} | " + " | ".join(f"{v:.2f}" for v in med) + " |")
+        med = [float(np.nanmedian([r[k] for r in sel])) for k in ("level", "level_measured", "measured_share",
+                                                                   "level_scan", "level_effective")]
+        print(f"| {fam} | {len(sel)} | {med[0]:.2f} | {med[1]:.2f} ({med[2]:.2f}) | {med[3]:.2f} | {med[4]:.2f} |")
+    losers = sorted((r for r in rows if r["gain"]["shipped"] < -0.5), key=lambda r: r["gain"]["shipped"])
+    if losers:
+        print("\nsets the shipped estimate makes worse than scan 0 by more than 0.5 dB:\n")
+        print("| seed | family | incidence | scan 0 PSNR | shipped PSNR | gain: shipped | mean, no tilt factor |")
+        print("|---|---|---|---|---|---|---|")
+        for r in losers:
+            print(f"| {r['seed']} | {r['family']} | {r['incidence_deg']:.1f}° | {r['psnr_scan']:.2f} | "
+                  f"{r['psnr_shipped']:.2f} | {r['gain']['shipped']:+.2f} | {r['gain']['mean, no tilt factor']:+.2f} |")
 
 
 def main(argv=None) -> int:

@@ -8,6 +8,7 @@ albedo gain over scan 0 (a refused or unregistered set counts as 0 dB, its fallb
     python tools/registration_eval.py                       # the training ranges the trim was chosen on
     python tools/registration_eval.py --ranges 970000:30 --no-trim --out rows.jsonl
     python tools/registration_eval.py --lamp-found            # the side from the rim shadow, as without a profile
+    python tools/registration_eval.py --ranges 972000:40:leather,satin,vinyl 973000:20:knit,felt --shading-refine
 
 The defaults are training seeds only; the benchmark's held-out seeds (`bench/measure.py`: 900000 + 1000 x turns
 onward, 904000-904007 for its four-turn sets) are not among them.
@@ -42,7 +43,47 @@ def _worst_error(placements, ts, mask) -> float:
                for p, m in zip(placements[1:], ts.matrices[1:]))
 
 
-def score_set(seed: int, families, *, trim: bool, lamp_found: bool = False, gate: bool = True, size: int = 256) -> dict:
+def _shading_refine(template, moving, init, region):
+    """Rigid ECC of ``moving`` onto ``template`` on high-passed log luminance (coarse, then fine), from ``init``, the
+    sign of the match taken from their correlation at ``init`` (opposite lamps shade a bump with opposite signs)."""
+    from usdmat.measure.proxy import highpass_log
+    from usdmat.measure.register import _ecc, _ncc, _warp
+
+    matrix = np.asarray(init, np.float32)
+    for sigma, blur in ((4.0, 5), (1.5, 1)):
+        t, h = highpass_log(template, sigma), highpass_log(moving, sigma)
+        before = _ncc(t, _warp(h, matrix, t.shape), region)
+        sign = -1.0 if before < 0 else 1.0
+        refined, cc = _ecc(t, sign * h, matrix, mask=region, iterations=150, blur=blur)
+        if np.isfinite(cc) and _ncc(t, _warp(sign * h, refined, t.shape), region) > abs(before):
+            matrix = refined
+    return matrix
+
+
+def shading_refined(images, matrices):
+    """The experiment `--shading-refine` scores (not in usdmat): scan 2 refined against scan 0 and scan 3 against
+    scan 1 on their shading, then the sums of the opposite pairs (``A·n_z`` in both) against each other, which
+    places scans 1 and 3. Four scans, scan 0's frame; returns the four matrices."""
+    import cv2
+
+    from usdmat.measure.proxy import silhouette
+    from usdmat.measure.register import _compose, _erode, _warp
+
+    outline = silhouette(images[0])
+    region = _erode(outline, 3)
+    shape = region.shape
+    m2 = _shading_refine(images[0], images[2], matrices[2], region)
+    inverse1 = cv2.invertAffineTransform(np.asarray(matrices[1], np.float64))
+    m31 = _shading_refine(images[1], images[3], _compose(matrices[3], inverse1),
+                          _warp(region.astype(np.float32), inverse1, shape) > 0.5)
+    sum02 = images[0] + _warp(images[2], m2, shape)
+    sum13 = images[1] + _warp(images[3], m31, shape)
+    m1 = _shading_refine(sum02, sum13, matrices[1], region)
+    return [matrices[0], m1, m2, _compose(m31, m1)]
+
+
+def score_set(seed: int, families, *, trim: bool, lamp_found: bool = False, gate: bool = True, size: int = 256,
+              shading_refine: bool = False) -> dict:
     from usdmat.capture.scan import Scan
     from usdmat.color import srgb_to_linear
     from usdmat.errors import UsdmatError
@@ -69,6 +110,11 @@ def score_set(seed: int, families, *, trim: bool, lamp_found: bool = False, gate
     row.update(lamp_source=found["azimuth_source"],
                lamp_side_ok=found["azimuth_deg"] == {"right": 0, "top": 90, "left": 180, "bottom": 270}[side])
     gain = _psnr(ts.truth.albedo, m.svbsdf.albedo, mask) - _psnr(ts.truth.albedo, scan0, mask)
+    if shading_refine:
+        placements = m.report["registration"]["placements"]
+        refined = shading_refined([np.ascontiguousarray(s.image, np.float32) for s in scans],
+                                  [np.asarray(p["matrix"], np.float64) for p in placements])
+        row["error_px_shading"] = round(_worst_error([{"matrix": np.asarray(x).tolist()} for x in refined], ts, mask), 3)
     return {**row, "gain": round(gain, 3),
             "error_px": round(_worst_error(m.report["registration"]["placements"], ts, mask), 3),
             "trusted": verdict.get("trusted"), "shadow_px": m.report["registration"].get("shadow_px"),
@@ -99,6 +145,9 @@ def main(argv=None) -> int:
                              "rim shadow)")
     parser.add_argument("--gate-off", action="store_true",
                         help="registration gate off (every placement trusted), to choose its threshold")
+    parser.add_argument("--shading-refine", action="store_true",
+                        help="also score the placements refined on the scans' shading and the opposite pairs' sums "
+                             "(an experiment, not in usdmat)")
     parser.add_argument("--out", type=Path, help="write one JSON row per set here")
     args = parser.parse_args(argv)
     rows = []
@@ -107,7 +156,8 @@ def main(argv=None) -> int:
         first, count, *fam = spec.split(":")
         families = fam[0].split(",") if fam else None
         for seed in range(int(first), int(first) + int(count)):
-            row = score_set(seed, families, trim=not args.no_trim, lamp_found=args.lamp_found, gate=not args.gate_off)
+            row = score_set(seed, families, trim=not args.no_trim, lamp_found=args.lamp_found, gate=not args.gate_off,
+                            shading_refine=args.shading_refine)
             rows.append(row)
             if out:
                 out.write(json.dumps(row) + "\n")
@@ -115,6 +165,12 @@ def main(argv=None) -> int:
     lamp = "lamp found by usdmat, " if args.lamp_found else "lamp given, "
     print(lamp + ("outlines as found" if args.no_trim else "rim shadow trimmed") + (", gate off: " if args.gate_off
                                                                                    else ": ") + summary(rows))
+    if args.shading_refine:
+        pairs = [(r["error_px"], r["error_px_shading"]) for r in rows if "error_px_shading" in r]
+        before, after = np.array(pairs).T if pairs else (np.zeros(0), np.zeros(0))
+        print(f"refined on the shading: worst-scan error mean {before.mean():.2f} -> {after.mean():.2f} px, under "
+              f"1 px {int((before < 1).sum())} -> {int((after < 1).sum())}; {int(((before < 1) & (after >= 1)).sum())} "
+              f"pushed over 1 px, {int(((before >= 1) & (after < 1)).sum())} brought under")
     if args.gate_off:
         for threshold in GATE_THRESHOLDS:
             gains = np.array([r["gain"] if r.get("outline_residual_px", 0.0) <= threshold else 0.0 for r in rows])
