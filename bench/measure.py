@@ -130,6 +130,12 @@ def run_turned(count, size, turns, *, lamp_known=True, networks=None, backings=F
         # pixels wholly inside the sample (the scans are rendered finer and integrated per pixel: a pixel on the
         # outline or a hole's edge mixes sample and lid and has no one albedo)
         whole = mask & (ts.coverage >= 0.999)
+        # the level: the truth's mean luminance over the estimate's (1: right; above: too dark), see
+        # docs/measured_capture.md "The albedo's level"
+        luma = np.array([0.2126, 0.7152, 0.0722])
+        lum_truth = float((truth.albedo[whole] @ luma).mean()) if whole.any() else float("nan")
+        for key, image in (("level", m.svbsdf.albedo), ("level_scan", s0)):
+            row[key] = lum_truth / max(float((image[whole] @ luma).mean()), 1e-6) if whole.any() else float("nan")
         row["psnr_whole"] = _psnr(truth.albedo, m.svbsdf.albedo, whole)
         row["psnr_scan_whole"] = _psnr(truth.albedo, s0, whole)
         row["normal_whole"] = _angle(truth.normal, m.svbsdf.normal, whole)
@@ -191,6 +197,7 @@ def print_turned(title, rows, turns, networks):
         if "error" in r:
             print(f"- set {r['seed']} ({r['family']}): refused: {r['error']}")
     head = ("| family | n | albedo PSNR | scan PSNR | gain dB | gain-matched gain dB | gain dB, whole pixels | "
+            "level: measured / scan | "
             "normal err | normal err, whole pixels | flat | "
             + ("networks | " if networks else "") + "registration px (mean/max) | turns found | coverage | "
             "albedo measured share | height corr | height RMS / truth std |")
@@ -207,6 +214,7 @@ def print_turned(title, rows, turns, networks):
         gain_whole = _mean(sel, "psnr_whole") - _mean(sel, "psnr_scan_whole")
         print(f"| {'**all**' if fam == 'all' else fam} | {len(sel)} | {_mean(sel, 'psnr'):.2f} | "
               f"{_mean(sel, 'psnr_scan'):.2f} | {gain:+.2f} | {gain_gm:+.2f} | {gain_whole:+.2f} | "
+              f"{_mean(sel, 'level'):.2f} / {_mean(sel, 'level_scan'):.2f} | "
               f"{_mean(sel, 'normal'):.1f} | {_mean(sel, 'normal_whole'):.1f} | "
               f"{_mean(sel, 'normal_flat'):.1f} | {net}{_mean(sel, 'reg_mean'):.2f} / "
               f"{max(r['reg_max'] for r in sel):.2f} | {sum(r['turns_ok'] for r in sel)}/{len(sel)} | "
