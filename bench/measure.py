@@ -7,7 +7,9 @@ Prints tables and never fails on a figure (exit 0 unless something breaks):
   (the simulated sensor's exposure and white balance scale every scan alike, which no method can know); mean normal
   error of the measurement, of a flat normal and of the single-scan networks on scan 0 (target <= 5 deg with 4
   turns, and below the networks'); registration error (mean displacement of the sample's pixels between the found
-  and the true placement; target < 1 px) and whether the quarter turns were found; per material family;
+  and the true placement; target < 1 px) and whether the quarter turns were found; the albedo's level (the
+  truth's mean luminance over the measurement's and over scan 0's, whole pixels: 1 is right, above 1 too dark;
+  see tools/albedo_level.py); per material family;
 - the lamp: the runs above give the lamp's incidence and side as a scanner profile that records them would; a
   second 4-turn run uses what usdmat finds on its own (sensor-type incidence, side from the rim shadow);
 - two-backing and backlit sets (4 turns + black card + transparency unit): opacity Jaccard (target >= 0.98) and
