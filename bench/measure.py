@@ -101,6 +101,7 @@ def run_turned(count, size, turns, *, lamp_known=True, networks=None, backings=F
     from usdmat.color import srgb_to_linear
     from usdmat.errors import InputError
     from usdmat.measure import MeasureOptions, ScanSet, measure_set
+    from usdmat.measure.proxy import luminance
     from usdmat.metrics.maps import jaccard
     from usdmat.synth.turned import render_turned_set
 
@@ -134,10 +135,9 @@ def run_turned(count, size, turns, *, lamp_known=True, networks=None, backings=F
         whole = mask & (ts.coverage >= 0.999)
         # the level: the truth's mean luminance over the estimate's (1: right; above: too dark), see
         # docs/measured_capture.md "The albedo's level"
-        luma = np.array([0.2126, 0.7152, 0.0722])
-        lum_truth = float((truth.albedo[whole] @ luma).mean()) if whole.any() else float("nan")
+        lum_truth = float(luminance(truth.albedo[whole]).mean()) if whole.any() else float("nan")
         for key, image in (("level", m.svbsdf.albedo), ("level_scan", s0)):
-            row[key] = lum_truth / max(float((image[whole] @ luma).mean()), 1e-6) if whole.any() else float("nan")
+            row[key] = lum_truth / max(float(luminance(image[whole]).mean()), 1e-6) if whole.any() else float("nan")
         row["psnr_whole"] = _psnr(truth.albedo, m.svbsdf.albedo, whole)
         row["psnr_scan_whole"] = _psnr(truth.albedo, s0, whole)
         row["normal_whole"] = _angle(truth.normal, m.svbsdf.normal, whole)

@@ -33,11 +33,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without installing
 
+from usdmat.measure.proxy import luminance  # after the path: runs from a checkout without installing
+
 DEFAULT_RANGES = ("976000:80",)
 #: Seeds below this are the benchmark's held-out sets: reported, never fitted.
 HELD_OUT_BELOW = 950_000
 SIDES = {("y", 1): "top", ("y", -1): "bottom", ("x", 1): "right", ("x", -1): "left"}
-LUMA = np.array([0.2126, 0.7152, 0.0722], np.float32)
 #: (name, shadow ratio, glint ratio): an observation is dropped when it is under `shadow` times (or over 1 / `glint`
 #: times) what the other three predict for it (opposite quarter turns sum alike on a Lambertian pixel).
 PAIR_RULES = (("shadows dropped (0.5)", 0.5, 0.0), ("shadows dropped (0.85)", 0.85, 0.0),
@@ -58,7 +59,7 @@ def drop_by_pairs(y: np.ndarray, shadow: float, glint: float) -> np.ndarray:
     """A·n_z per pixel from four quarter-turn observations ``y`` (4, N, 3), turn order: the mean, or the mean of the
     other axis's pair where the darkest observation is under ``shadow`` times (the brightest over 1 / ``glint``
     times) what the other three predict for it (``I_k + I_k+2 = I_k+1 + I_k+3`` on a Lambertian pixel)."""
-    lum = y @ LUMA
+    lum = luminance(y)
     idx = np.arange(lum.shape[1])
     out = y.mean(0)
     dark, bright = np.argmin(lum, 0), np.argmax(lum, 0)
@@ -137,14 +138,14 @@ def score_set(seed: int, size: int = 256) -> dict:
     # is scan 0 (no networks here) and the candidates still get the factor
     factor = applied["factor"][ok][:, None]
     measured = np.abs(est - mean * factor).max(-1) < 1e-3
-    lum_t = float((t @ LUMA).mean())
-    row.update(level=lum_t / float((est @ LUMA).mean()), level_scan=lum_t / float((s0 @ LUMA).mean()),
-               level_effective=lum_t / float((ts.albedo_effective[ok] @ LUMA).mean()),
-               level_measured=float((t[measured] @ LUMA).mean() / max(float((est[measured] @ LUMA).mean()), 1e-6))
+    lum_t = float(luminance(t).mean())
+    row.update(level=lum_t / float(luminance(est).mean()), level_scan=lum_t / float(luminance(s0).mean()),
+               level_effective=lum_t / float(luminance(ts.albedo_effective[ok]).mean()),
+               level_measured=float(luminance(t[measured]).mean() / max(float(luminance(est[measured]).mean()), 1e-6))
                if measured.any() else float("nan"), measured_share=float(measured.mean()))
     scan_psnr = _psnr(t, s0)
     row.update(psnr_scan=scan_psnr, psnr_shipped=_psnr(t, est))
-    sorted_y = np.take_along_axis(y, np.argsort(y @ LUMA, 0)[..., None], 0)
+    sorted_y = np.take_along_axis(y, np.argsort(luminance(y), 0)[..., None], 0)
     candidates = {"shipped": est, "mean × tilt factor, no gate": mean * factor, "mean, no tilt factor": mean,
                   "brightest three": sorted_y[1:].mean(0) * factor, "middle two": sorted_y[1:3].mean(0) * factor}
     for name, shadow, glint in PAIR_RULES:
@@ -155,7 +156,7 @@ def score_set(seed: int, size: int = 256) -> dict:
         candidates[f"scan 0 × smoothed ratio ({sigma} px)"] = smoothed_ratio(scans[0].image, m.svbsdf.albedo,
                                                                             m.svbsdf.opacity, sigma)[ok]
     row["gain"] = {k: _psnr(t, np.clip(v, 0, 1)) - scan_psnr for k, v in candidates.items()}
-    lum = y @ LUMA
+    lum = luminance(y)
     lum_mean = np.maximum(lum.mean(0), 1e-4)
     normal_z = np.clip(m.svbsdf.normal[..., 2][ok], -1, 1)
     height = m.svbsdf.height
@@ -192,7 +193,7 @@ def ablate(seed: int, size: int = 256) -> dict:
     for name in ("all on",) + EFFECTS:
         ts = render_turned_set(seed, size, turns=4, effects=Effects() if name == "all on" else Effects(**{name: False}))
         whole = ts.truth.opacity & (ts.coverage >= 0.999)
-        out[name] = float((ts.truth.albedo[whole] @ LUMA).mean() / (srgb_to_linear(ts.scans[0])[whole] @ LUMA).mean())
+        out[name] = float(luminance(ts.truth.albedo[whole]).mean() / luminance(srgb_to_linear(ts.scans[0])[whole]).mean())
         out["family"] = ts.params["family"]
     return out
 

@@ -114,7 +114,7 @@ def score_set(seed: int, families, *, trim: bool, lamp_found: bool = False, gate
         placements = m.report["registration"]["placements"]
         refined = shading_refined([np.ascontiguousarray(s.image, np.float32) for s in scans],
                                   [np.asarray(p["matrix"], np.float64) for p in placements])
-        row["error_px_shading"] = round(_worst_error([{"matrix": np.asarray(x).tolist()} for x in refined], ts, mask), 3)
+        row["error_px_shading"] = round(_worst_error([{"matrix": x} for x in refined], ts, mask), 3)
     return {**row, "gain": round(gain, 3),
             "error_px": round(_worst_error(m.report["registration"]["placements"], ts, mask), 3),
             "trusted": verdict.get("trusted"), "shadow_px": m.report["registration"].get("shadow_px"),
